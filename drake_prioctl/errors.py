@@ -1,0 +1,23 @@
+"""The project's exceptions: each names the bad field, the value and what was expected."""
+
+
+class PrioctlError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ConfigError(PrioctlError, ValueError):
+    """A scenario or constructor argument is invalid.
+
+    Raised before any simulation starts. The message names the field, the value and what was
+    expected.
+    """
+
+    def __init__(self, field: str, value, expected: str):
+        self.field = field
+        self.value = value
+        self.expected = expected
+        super().__init__(f"{field}: got {value!r}, expected {expected}")
+
+
+class HierarchyError(PrioctlError, ValueError):
+    """The task stack cannot be prioritized: no null space left, or a level is rank-deficient."""
