@@ -1,0 +1,173 @@
+"""The drake-prioctl command: run a scenario, export its diagram, benchmark the controller."""
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drake_prioctl.errors import PrioctlError
+
+DIAGRAM_DIR = Path(__file__).resolve().parent.parent / "diagrams"
+
+
+def _summary(metrics: dict) -> str:
+    lines = [
+        f"{metrics['scenario']}: observer compensation {'on' if metrics['observer'] else 'off'}, "
+        f"{metrics['duration_s']:.2f} s simulated in {metrics['wall_s']:.1f} s "
+        f"(real-time factor {metrics['real_time_factor']:.2f}, "
+        f"controller tick {metrics['controller_tick_us_median']:.0f} us median)",
+        f"  {'task':<14}{'level':>6}{'peak':>12}{'peak in pushes':>16}{'rms':>12}",
+    ]
+    for t in metrics["tasks"]:
+        scale, unit = (1e3, "mm") if t["units"] == "m" else (180 / np.pi, "deg")
+        lines.append(
+            f"  {t['name']:<14}{t['level']:>6}{t['peak_error'] * scale:>9.3f} {unit:<3}"
+            f"{t['peak_error_during_pushes'] * scale:>12.3f} {unit:<3}"
+            f"{t['rms_error'] * scale:>8.3f} {unit}"
+        )
+    o, ns, a = metrics["observer_estimate"], metrics["nullspace"], metrics["priority_audit"]
+    lines.append(
+        f"  observer estimate error: peak {o['peak_error']:.3f} Nm, rms {o['rms_error']:.3f} Nm "
+        f"(peak push torque {o['peak_true']:.2f} Nm)"
+    )
+    lines.append(
+        f"  null space: peak deflection {ns['peak_joint_deflection']:.4f} rad, "
+        f"final error {ns['final_joint_error']:.4f} rad"
+    )
+    lines.append(
+        f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "
+        f"eq 14 residual {a['eq14_max_residual']:.1e}"
+    )
+    return "\n".join(lines)
+
+
+def cmd_run(args) -> int:
+    from drake_prioctl.run import simulate
+    from drake_prioctl.scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.out or f"out/{scenario.name}{'_no_observer' if args.no_observer else ''}"
+    metrics, _ = simulate(
+        scenario,
+        out_dir=out,
+        compensate=False if args.no_observer else None,
+        duration=args.duration,
+    )
+    print(_summary(metrics))
+    print(f"wrote {out}/metrics.json and {out}/log.npz")
+    return 0
+
+
+def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
+    """Write <out_dir>/<name>.dot, and .svg when graphviz's `dot` is installed."""
+    from drake_prioctl.scenarios import build_scenario, load_scenario
+
+    built = build_scenario(load_scenario(name))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dot = out_dir / f"{built.scenario.name}.dot"
+    dot.write_text(built.diagram.GetGraphvizString(max_depth=1))
+    written = [dot]
+    if shutil.which("dot"):
+        svg = dot.with_suffix(".svg")
+        subprocess.run(["dot", "-Tsvg", str(dot), "-o", str(svg)], check=True)
+        written.append(svg)
+    return written
+
+
+def cmd_diagram(args) -> int:
+    for path in write_diagram(args.scenario, Path(args.out) if args.out else DIAGRAM_DIR):
+        print(f"wrote {path}")
+    if not shutil.which("dot"):
+        print("graphviz `dot` not found: .svg skipped (apt-get install graphviz)")
+    return 0
+
+
+def tick_benchmark(name: str = "case3", samples: int = 500, seed: int = 0) -> dict:
+    """Median and 90th-percentile time of one controller tick (all controller systems, including
+    the observer, evaluated once at a fresh state) over states near the scenario's q_initial."""
+    from drake_prioctl.scenarios import build_scenario, load_scenario
+
+    built = build_scenario(load_scenario(name))
+    ctx = built.diagram.CreateDefaultContext()
+    plant_ctx = built.plant.GetMyMutableContextFromRoot(ctx)
+    total = built.systems["torque_sum"]
+    total_ctx = total.GetMyContextFromRoot(ctx)
+    obs = built.systems["observer"]
+    obs_ctx = obs.GetMyContextFromRoot(ctx)
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(built.scenario.q_initial)
+    times = []
+    for _ in range(samples):
+        x = np.r_[q0 + 0.05 * rng.standard_normal(q0.size), 0.2 * rng.standard_normal(q0.size)]
+        built.plant.SetPositionsAndVelocities(plant_ctx, x)
+        t0 = time.perf_counter()
+        total.get_output_port().Eval(total_ctx)
+        obs.get_output_port().Eval(obs_ctx)
+        times.append(time.perf_counter() - t0)
+    times = np.asarray(times[10:]) * 1e6
+    return {"median_us": float(np.median(times)), "p90_us": float(np.percentile(times, 90))}
+
+
+def cmd_bench(args) -> int:
+    from drake_prioctl.run import simulate
+    from drake_prioctl.scenarios import load_scenario
+
+    tick = tick_benchmark(args.scenario)
+    print(
+        f"controller tick ({args.scenario}, all controller systems): "
+        f"median {tick['median_us']:.0f} us, p90 {tick['p90_us']:.0f} us (target <= 150 us)"
+    )
+    metrics, _ = simulate(load_scenario(args.scenario), duration=args.duration)
+    result = {
+        "scenario": args.scenario,
+        "tick_median_us": tick["median_us"],
+        "tick_p90_us": tick["p90_us"],
+        "in_run_tick_median_us": metrics["controller_tick_us_median"],
+        "real_time_factor": metrics["real_time_factor"],
+        "simulated_s": metrics["duration_s"],
+        "wall_s": metrics["wall_s"],
+    }
+    print(
+        f"{args.scenario}: real-time factor {metrics['real_time_factor']:.2f} "
+        f"({metrics['duration_s']:.1f} s in {metrics['wall_s']:.1f} s; target >= 2), "
+        f"in-run tick median {metrics['controller_tick_us_median']:.0f} us"
+    )
+    print(json.dumps(result))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="drake-prioctl",
+        description="Prioritized, observer-compensated, null-space-compliant control on Drake.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulate a scenario and write metrics.json and log.npz")
+    run.add_argument("scenario", help="a shipped scenario (case3) or a scenario .yaml file")
+    run.add_argument("--no-observer", action="store_true", help="switch the compensation off")
+    run.add_argument("--out", help="output folder (default out/<scenario>)")
+    run.add_argument("--duration", type=float, help="override the simulated time [s]")
+    run.set_defaults(func=cmd_run)
+    diagram = sub.add_parser("diagram", help="write diagrams/<scenario>.dot (and .svg)")
+    diagram.add_argument("scenario")
+    diagram.add_argument("--out", help="folder (default diagrams/)")
+    diagram.set_defaults(func=cmd_diagram)
+    bench = sub.add_parser("bench", help="print the controller tick and the real-time factor")
+    bench.add_argument("scenario", nargs="?", default="case3")
+    bench.add_argument("--duration", type=float, help="override the simulated time [s]")
+    bench.set_defaults(func=cmd_bench)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except PrioctlError as e:
+        print(f"drake-prioctl: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

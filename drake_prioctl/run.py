@@ -1,0 +1,238 @@
+"""Simulate a scenario, log it, and measure it: metrics.json and log.npz."""
+
+import copy
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from drake_prioctl.errors import ConfigError, PrioctlError
+from drake_prioctl.scenarios import BuiltScenario, Scenario, build_scenario, resolved
+
+
+class SimulationDiverged(PrioctlError):
+    """A non-finite torque or state appeared: the run stopped there."""
+
+
+def priority_residuals(hierarchy) -> tuple[float, float]:
+    """The largest residual of eq 13 (J_aug,i−1 J̄_i^# = 0) and of eq 14 (J̄_i M⁻¹ J̄_jᵀ = 0, i≠j),
+    each relative to the sizes of the factors, for one tick's hierarchy."""
+    levels = hierarchy.levels
+    Minv = hierarchy.M_inv
+    eq13 = 0.0
+    eq14 = 0.0
+    for i in range(1, len(levels)):
+        above = np.vstack([lv.Jbar for lv in levels[:i]])
+        pinv = levels[i].Jbar_pinv
+        scale = np.linalg.norm(above) * np.linalg.norm(pinv)
+        eq13 = max(eq13, float(np.linalg.norm(above @ pinv) / scale))
+        for j in range(i):
+            a, b = levels[i].Jbar, levels[j].Jbar
+            scale = np.linalg.norm(a) * np.linalg.norm(Minv) * np.linalg.norm(b)
+            eq14 = max(eq14, float(np.linalg.norm(a @ Minv @ b.T) / scale))
+    return eq13, eq14
+
+
+class _Recorder:
+    """The simulator monitor: logs every tick and stops on a non-finite value.
+
+    It evaluates the controller's ports right after a step; the next tick's discrete update sees
+    the same context, so these evaluations are the ones the update then reuses from the cache —
+    logging adds almost nothing, and the time of the first evaluation is one controller tick.
+    """
+
+    def __init__(self, built: BuiltScenario, audit_every: int = 10):
+        self.built = built
+        sys = built.systems
+        self.diagram = built.diagram
+        self.plant = built.plant
+        self.levels = [sys[k] for k in sorted(sys) if k.startswith("level_")]
+        self.audit_every = audit_every
+        self.rows = {"t": [], "q": [], "v": [], "r": [], "tau_true": [], "tau": []}
+        self.errors = [[] for _ in self.levels]
+        self.tick_s: list[float] = []
+        self.eq13 = 0.0
+        self.eq14 = 0.0
+        self.count = 0
+        self.diverged: str | None = None
+
+    def __call__(self, root_context):
+        sys = self.built.systems
+        t = root_context.get_time()
+        t0 = time.perf_counter()
+        tau = sys["torque_sum"].get_output_port().Eval(
+            sys["torque_sum"].GetMyContextFromRoot(root_context)
+        )
+        self.tick_s.append(time.perf_counter() - t0)
+        plant_ctx = self.plant.GetMyContextFromRoot(root_context)
+        x = self.plant.GetPositionsAndVelocities(plant_ctx)
+        obs = sys["observer"]
+        r = obs.get_output_port().Eval(obs.GetMyContextFromRoot(root_context))
+        pushes = sys["pushes"]
+        tau_true = pushes.GetOutputPort("external_generalized_force").Eval(
+            pushes.GetMyContextFromRoot(root_context)
+        )
+        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x))):
+            self.diverged = f"non-finite torque or state at t = {t:.3f} s"
+            return EventStatus.Failed(self.diagram, self.diverged)
+        n = len(x) // 2
+        for key, value in (
+            ("t", t), ("q", x[:n]), ("v", x[n:]), ("r", r), ("tau_true", tau_true), ("tau", tau)
+        ):
+            self.rows[key].append(np.copy(value))
+        for k, level in enumerate(self.levels):
+            ctx = level.GetMyContextFromRoot(root_context)
+            self.errors[k].append(np.copy(level.GetOutputPort("task_error").Eval(ctx)))
+        if self.count % self.audit_every == 0:
+            h = sys["hierarchy"]
+            snapshot = h.GetOutputPort("hierarchy").Eval(h.GetMyContextFromRoot(root_context))
+            e13, e14 = priority_residuals(snapshot.hierarchy)
+            self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
+        self.count += 1
+        return EventStatus.Succeeded()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(v) for k, v in self.rows.items()}
+        for k, e in enumerate(self.errors):
+            out[f"error_level_{k + 1}"] = np.asarray(e)
+        return out
+
+
+def _push_mask(built: BuiltScenario, t: np.ndarray) -> np.ndarray:
+    pushes = built.systems["pushes"].pushes
+    return np.array([any(p.scale(ti) > 0 for p in pushes) for ti in t], dtype=bool)
+
+
+def compute_metrics(built: BuiltScenario, log: dict[str, np.ndarray], wall_s: float,
+                    tick_s: list[float], audit: tuple[float, float]) -> dict:
+    """The metrics of a run (see README): tasks, observer, null space, priority audit, speed."""
+    s = built.scenario
+    t = log["t"]
+    during = _push_mask(built, t)
+    metrics: dict = {
+        "scenario": s.name,
+        "robot": s.robot,
+        "observer": bool(s.observer.compensate),
+        "observer_gain": s.observer.gain,
+        "observer_discretisation": s.observer.discretisation,
+        "duration_s": float(t[-1]) if t.size else 0.0,
+        "wall_s": wall_s,
+        "real_time_factor": (float(t[-1]) / wall_s) if wall_s > 0 and t.size else 0.0,
+        "controller_tick_us_median": float(np.median(tick_s) * 1e6) if tick_s else 0.0,
+        "tasks": [],
+    }
+    for k, level in enumerate(built.systems[f"level_{i + 1}"] for i in range(len(s.levels))):
+        err = log[f"error_level_{k + 1}"]
+        start = 0
+        for task in level.tasks:
+            e = err[:, start : start + task.dim]
+            start += task.dim
+            norm = np.linalg.norm(e, axis=1)
+            if task.kind == "orientation":
+                norm = 2.0 * np.arcsin(np.clip(norm, 0.0, 1.0))  # angle from |ε| = sin(θ/2)
+            metrics["tasks"].append(
+                {
+                    "name": task.name,
+                    "level": k + 1,
+                    "kind": task.kind,
+                    "units": "rad" if task.kind == "orientation" else "m",
+                    "peak_error": float(norm.max()),
+                    "peak_error_during_pushes": float(norm[during].max()) if during.any() else 0.0,
+                    "rms_error": float(np.sqrt(np.mean(norm**2))),
+                }
+            )
+    est = np.linalg.norm(log["r"] - log["tau_true"], axis=1)
+    metrics["observer_estimate"] = {
+        "units": "Nm",
+        "peak_error": float(est.max()),
+        "rms_error": float(np.sqrt(np.mean(est**2))),
+        "peak_true": float(np.linalg.norm(log["tau_true"], axis=1).max()),
+    }
+    q_d = np.asarray(s.nullspace.q_desired)
+    dq = np.abs(log["q"] - q_d).max(axis=1)
+    per_push = []
+    pushes = built.systems["pushes"].pushes
+    starts = sorted({p.start for p in pushes})
+    for i, p in enumerate(pushes):
+        window = (t >= p.start) & (t <= p.end)
+        later = [st for st in starts if st >= p.end]
+        after_t = later[0] if later else t[-1]
+        idx = int(np.searchsorted(t, after_t) - 1)
+        per_push.append(
+            {
+                "push": i,
+                "body": p.body,
+                "peak_deflection_rad": float(dq[window].max()) if window.any() else 0.0,
+                "time_after_s": float(t[idx]),
+                "deflection_after_rad": float(dq[idx]),
+            }
+        )
+    metrics["nullspace"] = {
+        "units": "rad",
+        "peak_joint_deflection": float(dq.max()),
+        "final_joint_error": float(dq[-1]),
+        "per_push": per_push,
+    }
+    metrics["priority_audit"] = {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
+    return metrics
+
+
+def prepare_output(out_dir: str | Path | None) -> Path | None:
+    """Create `out_dir` and check it is writable — before any simulation."""
+    if out_dir is None:
+        return None
+    path = Path(out_dir)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise ConfigError("--out", str(out_dir), f"a writable folder ({e.strerror})") from e
+    return path
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    out_dir: str | Path | None = None,
+    compensate: bool | None = None,
+    duration: float | None = None,
+) -> tuple[dict, dict[str, np.ndarray]]:
+    """Run `scenario`; return (metrics, log) and write metrics.json and log.npz to `out_dir`.
+
+    `compensate` and `duration` override the scenario's observer.compensate and duration.
+    """
+    s = copy.deepcopy(scenario)
+    if compensate is not None:
+        s.observer.compensate = bool(compensate)
+    if duration is not None:
+        s.duration = float(duration)
+    s = resolved(s)
+    out = prepare_output(out_dir)
+    built = build_scenario(s)
+    simulator = Simulator(built.diagram)
+    context = simulator.get_mutable_context()
+    plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
+    built.plant.SetPositions(plant_ctx, s.q_initial)
+    built.plant.SetVelocities(plant_ctx, np.zeros(built.plant.num_velocities()))
+    recorder = _Recorder(built)
+    simulator.set_monitor(recorder)
+    simulator.Initialize()
+    wall0 = time.perf_counter()
+    try:
+        simulator.AdvanceTo(s.duration)
+    except RuntimeError as e:
+        if recorder.diverged:
+            raise SimulationDiverged(recorder.diverged) from e
+        raise
+    wall = time.perf_counter() - wall0
+    log = recorder.arrays()
+    metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
+    if out is not None:
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        np.savez_compressed(out / "log.npz", **log)
+    return metrics, log

@@ -1,0 +1,415 @@
+"""Scenarios as data (YAML via pydrake's yaml_load_typed) and the builder that wires a diagram.
+
+No ``from __future__ import annotations`` here: yaml_load_typed reads the field types unresolved.
+"""
+
+import copy
+import dataclasses
+import difflib
+import math
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RollPitchYaw
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Adder
+
+from drake_prioctl.errors import ConfigError, HierarchyError
+from drake_prioctl.hierarchy import prioritize
+from drake_prioctl.models import ROBOTS, get_robot
+from drake_prioctl.scene import BoxConfig, add_scene
+from drake_prioctl.systems.controller import (
+    GravityCoriolisCompensation,
+    NullSpaceImpedance,
+    TaskHierarchy,
+    TaskLevelController,
+)
+from drake_prioctl.systems.observer import DISCRETISATIONS, MomentumObserver
+from drake_prioctl.systems.pushes import Push, PushSource
+from drake_prioctl.tasks import OrientationTask, PositionTask
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+TASK_KINDS = ("position", "orientation")
+
+
+@dataclasses.dataclass
+class TaskConfig:
+    """One task of a level.
+
+    Args:
+        name: label in logs and metrics; defaults to "<kind>_<frame>".
+        kind: "position" (eq 24) or "orientation" (eq 25).
+        frame: frame name on the robot, e.g. "flange", "wrist", "lwr_5_link".
+        point: point of the frame a position task drives [m].
+        axes: world axes of a position task, an ordered subset of "xyz".
+        target: position: x_d in world [m]; orientation: roll, pitch, yaw in world [rad].
+            Empty: hold the value at the initial configuration.
+        kp: stiffness [1/s^2], one value or one per axis.
+        kd: damping [1/s], one value or one per axis.
+    """
+
+    name: str = ""
+    kind: str = "position"
+    frame: str = ""
+    point: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    axes: str = "xyz"
+    target: list[float] = dataclasses.field(default_factory=list)
+    kp: list[float] = dataclasses.field(default_factory=lambda: [400.0])
+    kd: list[float] = dataclasses.field(default_factory=lambda: [40.0])
+
+
+@dataclasses.dataclass
+class LevelConfig:
+    """One priority level: its tasks are stacked into one J_i."""
+
+    tasks: list[TaskConfig] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class NullSpaceConfig:
+    """The compliant joint impedance of the last level (eq 26).
+
+    Args:
+        q_desired: q_d [rad]; empty: the initial configuration.
+        stiffness: K_l,p [Nm/rad], one value or one per joint.
+        damping: B_l = b I on the null-space velocity v [Nm s/rad].
+    """
+
+    q_desired: list[float] = dataclasses.field(default_factory=list)
+    stiffness: list[float] = dataclasses.field(default_factory=lambda: [30.0])
+    damping: float = 5.0
+
+
+@dataclasses.dataclass
+class ObserverConfig:
+    """The momentum observer (eq 21).
+
+    Args:
+        gain: K_obs [1/s], the same on every joint.
+        compensate: add the observer terms of eqs 23–25 to every task level.
+        discretisation: "trapezoidal" (Appendix A) or "momentum_balance".
+    """
+
+    gain: float = 100.0
+    compensate: bool = True
+    discretisation: str = "trapezoidal"
+
+
+@dataclasses.dataclass
+class HierarchyConfig:
+    """How eqs 6–15 are computed.
+
+    Args:
+        method: "ott" (analytic Z, continuous) or "svd".
+        damping: damped-least-squares λ near singularities (Remark 4); 0 for exact.
+    """
+
+    method: str = "ott"
+    damping: float = 0.0
+
+
+@dataclasses.dataclass
+class PushConfig:
+    """A human push on the robot body (see systems.pushes.Push)."""
+
+    body: str = ""
+    point: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    force: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    start: float = 0.0
+    end: float = 0.0
+    ramp: float = 0.2
+
+
+@dataclasses.dataclass
+class Scenario:
+    """A whole experiment: robot, tasks in priority order, null space, observer, pushes.
+
+    Args:
+        name: short name, e.g. "case3".
+        description: one line for listings.
+        robot: "lwr4plus" or "iiwa14".
+        q_initial: initial configuration [rad]; empty: the paper's q_d.
+        duration: simulated time [s].
+        time_step: plant and controller period [s].
+        levels: task levels, highest priority first; the null space is the last level.
+    """
+
+    name: str = ""
+    description: str = ""
+    robot: str = "lwr4plus"
+    q_initial: list[float] = dataclasses.field(default_factory=list)
+    duration: float = 10.0
+    time_step: float = 0.001
+    levels: list[LevelConfig] = dataclasses.field(default_factory=list)
+    nullspace: NullSpaceConfig = dataclasses.field(default_factory=NullSpaceConfig)
+    observer: ObserverConfig = dataclasses.field(default_factory=ObserverConfig)
+    hierarchy: HierarchyConfig = dataclasses.field(default_factory=HierarchyConfig)
+    pushes: list[PushConfig] = dataclasses.field(default_factory=list)
+    environment: list[BoxConfig] = dataclasses.field(default_factory=list)
+
+
+PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
+
+
+def scenario_names() -> list[str]:
+    """The scenarios shipped with the package."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A shipped scenario by name ("case3") or a scenario YAML file by path.
+
+    Unknown keys, wrong types and malformed YAML raise ConfigError naming the file.
+    """
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = SCENARIO_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            close = difflib.get_close_matches(str(name_or_path), scenario_names(), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(
+                "scenario", name_or_path, f"one of {scenario_names()} or a .yaml file{hint}"
+            )
+    if not path.is_file():
+        raise ConfigError("scenario", str(name_or_path), "an existing .yaml file")
+    try:
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path))
+    except Exception as e:  # yaml_load_typed raises RuntimeError / YAML parser errors
+        raise ConfigError(f"scenario file {path}", "its content", f"a valid Scenario: {e}") from e
+    if not scenario.name:
+        scenario.name = path.stem
+    return scenario
+
+
+def _finite(field: str, value, k: int | None = None) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if (k is not None and arr.shape != (k,)) or not np.all(np.isfinite(arr)):
+        expected = f"{k} finite numbers" if k is not None else "finite numbers"
+        raise ConfigError(field, list(value), expected)
+    return arr
+
+
+def resolved(scenario: Scenario) -> Scenario:
+    """A validated copy of `scenario` with q_initial and q_desired filled in.
+
+    Everything that can be checked without a plant is checked here; frames, bodies and ranks are
+    checked by `build_scenario` before any simulation.
+    """
+    s = copy.deepcopy(scenario)
+    get_robot(s.robot)
+    n = 7
+    s.q_initial = list(_finite("q_initial", s.q_initial or PAPER_Q, n))
+    s.nullspace.q_desired = list(_finite("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n))
+    if not (np.isfinite(s.duration) and s.duration > 0):
+        raise ConfigError("duration", s.duration, "a positive time [s]")
+    if not (np.isfinite(s.time_step) and 0 < s.time_step <= 0.01):
+        raise ConfigError("time_step", s.time_step, "a period in (0, 0.01] s")
+    if not s.levels:
+        raise ConfigError("levels", s.levels, "at least one task level")
+    dims = []
+    for i, level in enumerate(s.levels):
+        if not level.tasks:
+            raise ConfigError(f"levels[{i}].tasks", level.tasks, "at least one task")
+        dim = 0
+        for j, task in enumerate(level.tasks):
+            field = f"levels[{i}].tasks[{j}]"
+            if task.kind not in TASK_KINDS:
+                raise ConfigError(f"{field}.kind", task.kind, f"one of {TASK_KINDS}")
+            if not task.frame:
+                raise ConfigError(f"{field}.frame", task.frame, "a frame name")
+            if not task.name:
+                task.name = f"{task.kind}_{task.frame}"
+            dim += len(task.axes) if task.kind == "position" else 3
+        dims.append(dim)
+    if sum(dims) >= n:
+        raise ConfigError(
+            "levels",
+            f"task dimensions {dims} (total {sum(dims)})",
+            f"at most {n - 1} in total on a {n}-joint robot, so that a null space is left",
+        )
+    if s.observer.discretisation not in DISCRETISATIONS:
+        raise ConfigError(
+            "observer.discretisation", s.observer.discretisation, f"one of {DISCRETISATIONS}"
+        )
+    if s.hierarchy.method not in ("ott", "svd"):
+        raise ConfigError("hierarchy.method", s.hierarchy.method, '"ott" or "svd"')
+    if not (np.isfinite(s.hierarchy.damping) and s.hierarchy.damping >= 0):
+        raise ConfigError("hierarchy.damping", s.hierarchy.damping, "a number >= 0")
+    return s
+
+
+def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
+    """The task objects of every level, targets filled in from the initial configuration."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, scenario.q_initial)
+    levels = []
+    for i, level in enumerate(scenario.levels):
+        tasks = []
+        for j, cfg in enumerate(level.tasks):
+            field = f"levels[{i}].tasks[{j}]"
+            common = dict(plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd)
+            if cfg.kind == "position":
+                probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
+                if cfg.target:
+                    target = _finite(f"{field}.target", cfg.target, 3)
+                else:
+                    target = probe.frame.CalcPoseInWorld(context) @ probe.point
+                tasks.append(PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common))
+            else:
+                probe = OrientationTask(target=np.eye(3), **common)
+                if cfg.target:
+                    rpy = _finite(f"{field}.target", cfg.target, 3)
+                    target = RollPitchYaw(rpy).ToRotationMatrix().matrix()
+                else:
+                    target = probe.frame.CalcPoseInWorld(context).rotation().matrix()
+                tasks.append(OrientationTask(target=target, **common))
+        levels.append(tasks)
+    return levels
+
+
+def check_ranks(plant: MultibodyPlant, levels, scenario: Scenario) -> None:
+    """Raise a HierarchyError before simulating if a level is rank-deficient at q_initial."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, scenario.q_initial)
+    M = plant.CalcMassMatrix(context)
+    jacobians = [np.vstack([t.jacobian(plant, context) for t in level]) for level in levels]
+    try:
+        prioritize(M, jacobians, method=scenario.hierarchy.method, damping=scenario.hierarchy.damping)
+    except HierarchyError as e:
+        raise HierarchyError(f"at q_initial = {scenario.q_initial}: {e}") from e
+
+
+def add_controller(
+    builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
+) -> dict[str, object]:
+    """Wire the whole controller–observer of `scenario` to `plant` (finalized, in `builder`).
+
+    Systems are added by name: "hierarchy", "level_1" … "level_{l-1}", "nullspace",
+    "gravity_coriolis", "observer", "torque_sum"; the sum drives the plant's actuation input and
+    the observer reads the plant's net actuation. Returns the systems by name.
+    """
+    s = resolved(scenario)
+    levels = make_tasks(plant, s)
+    check_ranks(plant, levels, s)
+    n = plant.num_velocities()
+    systems: dict[str, object] = {}
+    hierarchy = builder.AddNamedSystem(
+        "hierarchy",
+        TaskHierarchy(
+            plant=plant,
+            levels=levels,
+            q_reference=s.q_initial,
+            method=s.hierarchy.method,
+            damping=s.hierarchy.damping,
+        ),
+    )
+    systems["hierarchy"] = hierarchy
+    observer = builder.AddNamedSystem(
+        "observer",
+        MomentumObserver(
+            plant=plant,
+            gain=s.observer.gain,
+            time_step=s.time_step,
+            discretisation=s.observer.discretisation,
+        ),
+    )
+    systems["observer"] = observer
+    torque_sources = []
+    for i, tasks in enumerate(levels):
+        level = builder.AddNamedSystem(
+            f"level_{i + 1}",
+            TaskLevelController(
+                level=i, tasks=tasks, num_velocities=n, compensate=s.observer.compensate
+            ),
+        )
+        builder.Connect(observer.get_output_port(), level.GetInputPort(
+            "external_generalized_force_estimated"))
+        torque_sources.append(level)
+        systems[f"level_{i + 1}"] = level
+    nullspace = builder.AddNamedSystem(
+        "nullspace",
+        NullSpaceImpedance(
+            q_desired=s.nullspace.q_desired,
+            stiffness=s.nullspace.stiffness,
+            damping=s.nullspace.damping,
+        ),
+    )
+    compensation = builder.AddNamedSystem(
+        "gravity_coriolis", GravityCoriolisCompensation(num_velocities=n)
+    )
+    systems["nullspace"] = nullspace
+    systems["gravity_coriolis"] = compensation
+    torque_sources += [nullspace, compensation]
+    total = builder.AddNamedSystem("torque_sum", Adder(len(torque_sources), n))
+    systems["torque_sum"] = total
+    for k, source in enumerate(torque_sources):
+        builder.Connect(source.GetOutputPort("generalized_force_commanded"), total.get_input_port(k))
+        builder.Connect(hierarchy.GetOutputPort("hierarchy"), source.GetInputPort("hierarchy"))
+    builder.Connect(plant.get_state_output_port(), hierarchy.GetInputPort("state_estimated"))
+    builder.Connect(plant.get_state_output_port(), observer.GetInputPort("state_estimated"))
+    builder.Connect(plant.get_net_actuation_output_port(), observer.GetInputPort(
+        "actuation_measured"))
+    builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+    return systems
+
+
+@dataclasses.dataclass
+class BuiltScenario:
+    """A built diagram and handles to its parts."""
+
+    scenario: Scenario  # the resolved copy
+    diagram: Diagram
+    plant: MultibodyPlant
+    systems: dict[str, object]
+
+
+def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
+    """Scene, pushes and controller of `scenario` in one diagram; every error before simulating."""
+    s = resolved(scenario)
+    builder = DiagramBuilder()
+    plant, scene_graph, _ = add_scene(
+        builder, robot=s.robot, time_step=s.time_step, environment=s.environment
+    )
+    systems = add_controller(builder, plant, s)
+    pushes = builder.AddNamedSystem(
+        "pushes",
+        PushSource(
+            plant=plant,
+            pushes=[
+                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
+                for p in s.pushes
+            ],
+        ),
+    )
+    builder.Connect(pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
+    systems["pushes"] = pushes
+    systems["scene_graph"] = scene_graph
+    if meshcat is not None:
+        from pydrake.visualization import AddDefaultVisualization
+
+        AddDefaultVisualization(builder, meshcat)
+    diagram = builder.Build()
+    diagram.set_name(s.name or "scenario")
+    return BuiltScenario(s, diagram, plant, systems)
+
+
+__all__ = [
+    "ROBOTS",
+    "BoxConfig",
+    "BuiltScenario",
+    "HierarchyConfig",
+    "LevelConfig",
+    "NullSpaceConfig",
+    "ObserverConfig",
+    "PushConfig",
+    "Scenario",
+    "TaskConfig",
+    "add_controller",
+    "build_scenario",
+    "load_scenario",
+    "resolved",
+    "scenario_names",
+]

@@ -1,0 +1,375 @@
+"""The prioritized controller as LeafSystems: one shared per-tick hierarchy, one system per level.
+
+The torque law is eq 19 as read in PAPER_NOTES:
+
+    τ = Σ_{i<l} J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r] + J̄_lᵀ f_l + C q̇ + g,
+
+one term per system: `TaskLevelController` (levels 1..l−1, eqs 23–25 with their observer term
+−Λ̄_i⁻¹ J̄_i^#ᵀ r, so Λ̄_i times it is −J̄_i^#ᵀ r), `NullSpaceImpedance` (level l, eq 26) and
+`GravityCoriolisCompensation` (C q̇ + g). `TaskHierarchy` computes the dynamics, the task
+kinematics and eqs 6–15 once per tick and hands them to the others on one abstract port, so no
+stage recomputes them and none adds a delay: every output is a direct function of x(k) (and of
+r(k), itself a direct function of x(k)), evaluated when the plant steps.
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Context, LeafSystem
+
+from drake_prioctl.errors import ConfigError
+from drake_prioctl.hierarchy import Hierarchy, prioritize
+from drake_prioctl.tasks import TaskKinematics
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmDynamics:
+    """The robot's dynamics at one state, in Drake's sign convention.
+
+    Eq 1's C q̇ is `Cv` (CalcBiasTerm) and its g is −`tau_g` (CalcGravityGeneralizedForces).
+    """
+
+    q: np.ndarray  # (nq,)
+    v: np.ndarray  # (nv,)
+    M: np.ndarray  # (nv, nv)
+    Cv: np.ndarray  # (nv,)
+    tau_g: np.ndarray  # (nv,)
+
+
+@dataclasses.dataclass(frozen=True)
+class HierarchySnapshot:
+    """Everything the level controllers need at one tick.
+
+    Args:
+        dynamics: M, C q̇, τ_g at x(k).
+        hierarchy: eqs 6–15 (hierarchy.levels[-1] is the null-space level).
+        kinematics: per task level, per task, its TaskKinematics.
+        bias: per task level, J̄̇_i q̇, (n_i,).
+        xdot_bar: per task level, ẋ̄_i = J̄_i q̇ (eq 9), (n_i,).
+    """
+
+    dynamics: ArmDynamics
+    hierarchy: Hierarchy
+    kinematics: tuple[tuple[TaskKinematics, ...], ...]
+    bias: tuple[np.ndarray, ...]
+    xdot_bar: tuple[np.ndarray, ...]
+
+
+def _stack_levels(levels) -> list[list]:
+    levels = [list(level) for level in levels]
+    if not levels or any(not level for level in levels):
+        raise ConfigError("levels", [len(level) for level in levels], "at least one task per level")
+    return levels
+
+
+class TaskHierarchy(LeafSystem):
+    """Per tick: M, C q̇, τ_g, the task kinematics and the prioritized projections of eqs 6–15.
+
+    The bias J̄̇_i q̇ of level 1 is Drake's exact J̇_1 q̇. Below level 1 it needs J̄̇_i, which
+    involves Ṁ and the matrices J̇_j: both come from one central difference of M and of the task
+    Jacobians along q̇ (two extra configurations), and `prioritize` differentiates eqs 6–11 exactly
+    from them. The null-space level needs no bias (eq 26 as read in PAPER_NOTES).
+
+    The Ott column split of each Z_i is chosen once, at construction, from `q_reference`, and kept
+    fixed so that Z_i is continuous along the trajectory; `prioritize` re-chooses it for a tick
+    only when that split's A1 becomes ill-conditioned (see its docstring). The three plant contexts
+    held here are scratch space: they are overwritten before every use and carry nothing from one
+    call to the next, so the system has no hidden state.
+
+    .. pydrake_system::
+
+        name: TaskHierarchy
+        input_ports:
+        - state_estimated
+        output_ports:
+        - hierarchy
+
+    Args:
+        plant: finalized plant of the robot.
+        levels: task levels 1..l−1, highest priority first; each a list of tasks (tasks.py).
+        q_reference: configuration used to choose the Ott column splits, (nq,).
+        method: "ott" (continuous) or "svd".
+        damping: damped-least-squares λ of Remark 4 (0 = exact).
+    """
+
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        levels,
+        q_reference,
+        method: str = "ott",
+        damping: float = 0.0,
+    ):
+        super().__init__()
+        self._plant = plant
+        self._levels = tuple(tuple(level) for level in _stack_levels(levels))
+        self._method = method
+        self._damping = float(damping)
+        self._ctx = plant.CreateDefaultContext()
+        self._ctx_plus = plant.CreateDefaultContext()
+        self._ctx_minus = plant.CreateDefaultContext()
+        self._nq = plant.num_positions()
+        self._need_derivatives = len(self._levels) >= 2
+        self.levels = self._levels
+        # Choose the Ott splits at the reference configuration and keep them.
+        q_reference = np.asarray(q_reference, dtype=float)
+        plant.SetPositions(self._ctx, q_reference)
+        M = plant.CalcMassMatrix(self._ctx)
+        jacobians = [self._jacobian(level, self._ctx) for level in self._levels]
+        self._columns = prioritize(M, jacobians, method=method, damping=self._damping).columns
+        self._state_input = self.DeclareVectorInputPort(
+            "state_estimated", plant.num_positions() + plant.num_velocities()
+        )
+        self.DeclareAbstractOutputPort(
+            "hierarchy",
+            lambda: AbstractValue.Make(None),
+            self._calc_snapshot,
+            prerequisites_of_calc={self.input_port_ticket(self._state_input.get_index())},
+        )
+
+    def _jacobian(self, level, context) -> np.ndarray:
+        return np.vstack([task.jacobian(self._plant, context) for task in level])
+
+    def compute(self, x: np.ndarray) -> HierarchySnapshot:
+        """The snapshot at state x — the pure computation behind the output port."""
+        plant, ctx = self._plant, self._ctx
+        plant.SetPositionsAndVelocities(ctx, x)
+        q, v = x[: self._nq], x[self._nq :]
+        M = plant.CalcMassMatrix(ctx)
+        dynamics = ArmDynamics(
+            q=q,
+            v=v,
+            M=M,
+            Cv=plant.CalcBiasTerm(ctx),
+            tau_g=plant.CalcGravityGeneralizedForces(ctx),
+        )
+        kinematics = tuple(
+            tuple(task.kinematics(plant, ctx) for task in level) for level in self._levels
+        )
+        jacobians = [np.vstack([k.J for k in level]) for level in kinematics]
+        M_dot = jacobian_dots = None
+        speed = float(np.max(np.abs(v))) if v.size else 0.0
+        if self._need_derivatives:
+            if speed > 1e-12:
+                eps = 1e-6 / speed
+                plant.SetPositions(self._ctx_plus, q + eps * v)
+                plant.SetPositions(self._ctx_minus, q - eps * v)
+                M_dot = (
+                    plant.CalcMassMatrix(self._ctx_plus) - plant.CalcMassMatrix(self._ctx_minus)
+                ) / (2 * eps)
+                jacobian_dots = [
+                    (self._jacobian(level, self._ctx_plus) - self._jacobian(level, self._ctx_minus))
+                    / (2 * eps)
+                    for level in self._levels
+                ]
+            else:
+                M_dot = np.zeros_like(M)
+                jacobian_dots = [np.zeros_like(J) for J in jacobians]
+        hierarchy = prioritize(
+            M,
+            jacobians,
+            M_dot=M_dot,
+            jacobian_dots=jacobian_dots,
+            columns=self._columns,
+            method=self._method,
+            damping=self._damping,
+        )
+        bias = [np.concatenate([k.bias for k in kinematics[0]])]
+        for level in hierarchy.levels[1:-1]:
+            bias.append(level.Jbar_dot @ v)
+        xdot_bar = tuple(level.Jbar @ v for level in hierarchy.levels[:-1])
+        return HierarchySnapshot(dynamics, hierarchy, kinematics, tuple(bias), xdot_bar)
+
+    def _calc_snapshot(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.compute(self._state_input.Eval(context)))
+
+
+class TaskLevelController(LeafSystem):
+    """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r] (eqs 19, 23–25).
+
+    ẍ_c,i stacks the command of each task of the level (eq 24 position, eq 25 orientation).
+    With `compensate`, the observer term −Λ̄_i⁻¹ J̄_i^#ᵀ r of eqs 23–25 is added; since
+    J̄_i^#ᵀ = Λ̄_i J̄_i M⁻¹ the torque term is −J̄_iᵀ Λ̄_i J̄_i M⁻¹ r. Without it the level runs the
+    same gains and ignores r (the paper's comparison, Figs 7–8).
+
+    .. pydrake_system::
+
+        name: TaskLevelController
+        input_ports:
+        - hierarchy
+        - external_generalized_force_estimated
+        output_ports:
+        - generalized_force_commanded
+        - task_error
+
+    Args:
+        level: index of this level in the hierarchy, 0 for the highest priority.
+        tasks: the level's tasks, in the order TaskHierarchy stacks them.
+        num_velocities: nv of the robot.
+        compensate: add the observer term.
+    """
+
+    def __init__(self, *, level: int, tasks, num_velocities: int, compensate: bool = True):
+        super().__init__()
+        self._level = int(level)
+        self._tasks = tuple(tasks)
+        self._split = np.cumsum([t.dim for t in self._tasks])[:-1]
+        self._compensate = bool(compensate)
+        self.compensate = self._compensate
+        self.tasks = self._tasks
+        self._hierarchy_input = self.DeclareAbstractInputPort(
+            "hierarchy", AbstractValue.Make(None)
+        )
+        self._residual_input = self.DeclareVectorInputPort(
+            "external_generalized_force_estimated", num_velocities
+        )
+        hierarchy_ticket = self.input_port_ticket(self._hierarchy_input.get_index())
+        torque_prerequisites = {hierarchy_ticket}
+        if self._compensate:
+            torque_prerequisites.add(self.input_port_ticket(self._residual_input.get_index()))
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded",
+            num_velocities,
+            self._calc_torque,
+            prerequisites_of_calc=torque_prerequisites,
+        )
+        self.DeclareVectorOutputPort(
+            "task_error",
+            int(sum(t.dim for t in self._tasks)),
+            self._calc_error,
+            prerequisites_of_calc={hierarchy_ticket},
+        )
+
+    def command(self, snapshot: HierarchySnapshot) -> np.ndarray:
+        """ẍ_c,i of the level without the observer term, (n_i,)."""
+        kinematics = snapshot.kinematics[self._level]
+        xdot_bar = np.split(snapshot.xdot_bar[self._level], self._split)
+        return np.concatenate(
+            [
+                task.command(kin, xd)
+                for task, kin, xd in zip(self._tasks, kinematics, xdot_bar, strict=True)
+            ]
+        )
+
+    def torque(self, snapshot: HierarchySnapshot, r: np.ndarray | None) -> np.ndarray:
+        """The level's joint-torque contribution, (nv,)."""
+        level = snapshot.hierarchy.levels[self._level]
+        f = level.Lambda @ (self.command(snapshot) - snapshot.bias[self._level])
+        if self._compensate and r is not None:
+            f -= level.Lambda @ (level.Jbar @ (snapshot.hierarchy.M_inv @ r))
+        return level.Jbar.T @ f
+
+    def _calc_torque(self, context: Context, output) -> None:
+        snapshot = self._hierarchy_input.Eval(context)
+        r = self._residual_input.Eval(context) if self._compensate else None
+        output.SetFromVector(self.torque(snapshot, r))
+
+    def _calc_error(self, context: Context, output) -> None:
+        snapshot = self._hierarchy_input.Eval(context)
+        kinematics = snapshot.kinematics[self._level]
+        output.SetFromVector(
+            np.concatenate(
+                [task.error(kin) for task, kin in zip(self._tasks, kinematics, strict=True)]
+            )
+        )
+
+
+class NullSpaceImpedance(LeafSystem):
+    """Joint impedance acting only in the null space of the task levels (eq 26).
+
+    With eq 26's v̇_c and μ̄_l v = Z C q̇ − Λ̄_l J̄̇_l q̇ (PAPER_NOTES), the null-space force is
+    f_l = Λ̄_l (v̇_c − J̄̇_l q̇) = Z K q̃ − B v − Z C q̇, with v = J̄_l q̇ and q̃ = q_d − q, so the
+    closed loop is eq 36: Λ̄_l v̇ + (μ̄_l + B) v − Z K q̃ = −Z τ_ext — Coriolis is cancelled in the
+    task spaces and left in the null space, which stays passive and yields to pushes. The torque is
+    J̄_lᵀ f_l. With `full_joint_space` (Section 5.4: tasks suspended) Z is the identity and the
+    torque is the joint impedance K q̃ − B q̇ through all joints.
+
+    .. pydrake_system::
+
+        name: NullSpaceImpedance
+        input_ports:
+        - hierarchy
+        output_ports:
+        - generalized_force_commanded
+
+    Args:
+        q_desired: q_d, (nv,) [rad].
+        stiffness: K_l,p per joint [Nm/rad], scalar or (nv,).
+        damping: B_l [Nm s/rad], a positive scalar (B_l = b I on the null-space coordinates).
+        full_joint_space: Section 5.4's fallback, Z = I.
+    """
+
+    def __init__(self, *, q_desired, stiffness, damping: float, full_joint_space: bool = False):
+        super().__init__()
+        q_desired = np.asarray(q_desired, dtype=float).reshape(-1)
+        n = q_desired.size
+        if not np.all(np.isfinite(q_desired)):
+            raise ConfigError("nullspace.q_desired", q_desired.tolist(), "finite joint angles")
+        K = np.atleast_1d(np.asarray(stiffness, dtype=float))
+        if K.size == 1:
+            K = np.full(n, float(K[0]))
+        if K.shape != (n,) or not np.all(np.isfinite(K)) or np.any(K <= 0):
+            raise ConfigError(
+                "nullspace.stiffness", stiffness, f"a positive number or {n} positive numbers"
+            )
+        if not (np.isfinite(damping) and damping > 0):
+            raise ConfigError("nullspace.damping", damping, "a positive number [Nm s/rad]")
+        self.q_desired = q_desired
+        self.stiffness = K
+        self.damping = float(damping)
+        self._full = bool(full_joint_space)
+        self._hierarchy_input = self.DeclareAbstractInputPort(
+            "hierarchy", AbstractValue.Make(None)
+        )
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded",
+            n,
+            self._calc_torque,
+            prerequisites_of_calc={self.input_port_ticket(self._hierarchy_input.get_index())},
+        )
+
+    def torque(self, snapshot: HierarchySnapshot) -> np.ndarray:
+        """J̄_lᵀ (Z K q̃ − B v − Z C q̇), (nv,)."""
+        dyn = snapshot.dynamics
+        q_tilde = self.q_desired - dyn.q
+        if self._full:
+            return self.stiffness * q_tilde - self.damping * dyn.v
+        null = snapshot.hierarchy.levels[-1]
+        Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
+        f = Z @ (self.stiffness * q_tilde - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
+        return null.Jbar.T @ f
+
+    def _calc_torque(self, context: Context, output) -> None:
+        output.SetFromVector(self.torque(self._hierarchy_input.Eval(context)))
+
+
+class GravityCoriolisCompensation(LeafSystem):
+    """C q̇ + g of eq 19: in Drake's terms C q̇ − τ_g.
+
+    .. pydrake_system::
+
+        name: GravityCoriolisCompensation
+        input_ports:
+        - hierarchy
+        output_ports:
+        - generalized_force_commanded
+    """
+
+    def __init__(self, *, num_velocities: int):
+        super().__init__()
+        self._hierarchy_input = self.DeclareAbstractInputPort(
+            "hierarchy", AbstractValue.Make(None)
+        )
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded",
+            num_velocities,
+            self._calc_torque,
+            prerequisites_of_calc={self.input_port_ticket(self._hierarchy_input.get_index())},
+        )
+
+    def _calc_torque(self, context: Context, output) -> None:
+        dyn = self._hierarchy_input.Eval(context).dynamics
+        output.SetFromVector(dyn.Cv - dyn.tau_g)

@@ -1,0 +1,190 @@
+"""The generalized-momentum observer of eq 21, discretised for a 1 kHz sampled controller."""
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Context, LeafSystem
+
+from drake_prioctl.errors import ConfigError
+
+DISCRETISATIONS = ("trapezoidal", "momentum_balance")
+
+
+class MomentumObserver(LeafSystem):
+    """Residual r of the generalized momentum p = M q̇ (eq 21): r → −τ_ext = Σ Jᵀ F (eq 22).
+
+    Eq 21 reads r = K_obs [p − ∫(τ + Cᵀq̇ − g − J_fᵀ f_f + r) dσ], so that ṙ = −K_obs (r + τ_ext)
+    (eq 22): r is a first-order low-pass estimate of the generalized force that accidental contacts
+    apply to the robot. The intentional tool contact J_fᵀ f_f is measured and excluded, so a force
+    task is not mistaken for a push. In Drake's terms −g is `CalcGravityGeneralizedForces` (τ_g) and
+    τ is the actuation the plant actually applied (after effort clamping), read from its
+    `net_actuation` port — not the command.
+
+    Timing (measured on drake 1.51.1): the discrete plant steps before the other systems'
+    periodic updates of the same tick, so the update at tick k sees x(k+1) and, on
+    `actuation_measured`, τ(k) — the torque applied over the step k → k+1 just taken. The update
+    integrates that step and stores r(k+1); the output is the stored value, so the controller,
+    evaluated when the plant takes the next step, uses r(k+1) with x(k+1): no added delay, and no
+    direct feedthrough (hence no algebraic loop). An initialization event stores p(0) = M q̇(0).
+
+    Two discretisations of the integral over [t_{k−1}, t_k]:
+
+    - ``"trapezoidal"`` (the paper's Appendix A, eq A.3): the actuation is held over the step, so
+      its integral is h τ(k−1) exactly; Cᵀq̇ + τ_g − J_fᵀ f_f and r by the trapezoidal rule. The
+      implicit r(k) solves to r(k) = 2 K (…)/(2 + K h), the form of eq A.3. Cᵀq̇ = Ṁq̇ − C q̇, with
+      Ṁ q̇ by a central difference of M along q̇ (Drake gives C q̇ but not C).
+    - ``"momentum_balance"``: the balance of Drake's own discrete step,
+      p(k) − p(k−1) = h (τ + τ_g − C q̇)(k−1) + (M(k) − M(k−1)) q̇(k), which is exact for the
+      simulated plant (its M(k)−M(k−1) term is the step's ∫Ṁq̇), and forward Euler for r. It
+      needs no Cᵀq̇; the residual is then exactly r(k) = (1 − K h) r(k−1) + K h Σ Jᵀ F.
+
+    p(0) is taken from the initial state (the paper assumes a start at rest, p(0) = 0).
+
+    .. pydrake_system::
+
+        name: MomentumObserver
+        input_ports:
+        - state_estimated
+        - actuation_measured
+        - contact_generalized_force_measured (optional; zero when unconnected)
+        output_ports:
+        - external_generalized_force_estimated
+
+    Args:
+        plant: the finalized MultibodyPlant of the robot (a robot-only plant, or the scene plant).
+        gain: K_obs [1/s], a positive scalar (the same gain on every joint) or nv values.
+        time_step: the controller period h [s].
+        discretisation: one of DISCRETISATIONS.
+    """
+
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        gain,
+        time_step: float,
+        discretisation: str = "trapezoidal",
+    ):
+        super().__init__()
+        n = plant.num_velocities()
+        K = np.atleast_1d(np.asarray(gain, dtype=float))
+        if K.size == 1:
+            K = np.full(n, float(K[0]))
+        if K.shape != (n,) or not np.all(np.isfinite(K)) or np.any(K <= 0):
+            raise ConfigError("observer.gain", gain, f"a positive number or {n} positive numbers")
+        if not (np.isfinite(time_step) and time_step > 0):
+            raise ConfigError("time_step", time_step, "a positive period in seconds")
+        if np.any(K * time_step >= 1.0):
+            raise ConfigError(
+                "observer.gain", gain, f"K_obs * time_step < 1 (K_obs < {1.0 / time_step:g} 1/s)"
+            )
+        if discretisation not in DISCRETISATIONS:
+            raise ConfigError(
+                "observer.discretisation", discretisation, f"one of {DISCRETISATIONS}"
+            )
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._scratch = plant.CreateDefaultContext()
+        self._n = n
+        self._K = K
+        self._h = float(time_step)
+        self._trapezoidal = discretisation == "trapezoidal"
+        self.gain = K
+        self.discretisation = discretisation
+
+        self._state_input = self.DeclareVectorInputPort(
+            "state_estimated", plant.num_positions() + n
+        )
+        self._actuation_input = self.DeclareVectorInputPort("actuation_measured", n)
+        self._contact_input = self.DeclareVectorInputPort("contact_generalized_force_measured", n)
+        # State: [initialized, p(0) (n), I(k) (n), r(k) (n), β(k) (n), M(k) (n*n)] where β is the
+        # state-dependent integrand of the chosen discretisation.
+        self._layout = np.cumsum([1, n, n, n, n, n * n])
+        self._memory = self.DeclareDiscreteState(int(self._layout[-1]))
+        self._residual_output = self.DeclareVectorOutputPort(
+            "external_generalized_force_estimated",
+            n,
+            self._calc_residual,
+            prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
+        )
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+
+    def _split(self, memory: np.ndarray):
+        a, b, c, d, e, _ = self._layout
+        n = self._n
+        return (
+            memory[0],
+            memory[a:b],
+            memory[b:c],
+            memory[c:d],
+            memory[d:e],
+            memory[e:].reshape(n, n),
+        )
+
+    def _dynamics(self, x: np.ndarray):
+        """p, β and M at state x, with β the discretisation's state-dependent integrand."""
+        plant, ctx, n = self._plant, self._plant_context, self._n
+        plant.SetPositionsAndVelocities(ctx, x)
+        q, v = x[: plant.num_positions()], x[plant.num_positions() :]
+        M = plant.CalcMassMatrix(ctx)
+        Cv = plant.CalcBiasTerm(ctx)
+        tau_g = plant.CalcGravityGeneralizedForces(ctx)
+        if self._trapezoidal:
+            # Cᵀq̇ = Ṁq̇ − Cq̇; Ṁ q̇ by a central difference of M along q̇ (revolute joints: q̇ = v).
+            speed = np.max(np.abs(v)) if n else 0.0
+            Mdot_v = np.zeros(n)
+            if speed > 1e-12:
+                eps = 1e-6 / speed
+                plant.SetPositions(self._scratch, q + eps * v)
+                M_plus = plant.CalcMassMatrix(self._scratch)
+                plant.SetPositions(self._scratch, q - eps * v)
+                M_minus = plant.CalcMassMatrix(self._scratch)
+                Mdot_v = (M_plus - M_minus) @ v / (2 * eps)
+            beta = Mdot_v - Cv + tau_g
+        else:
+            beta = tau_g - Cv
+        return M @ v, beta, M
+
+    def _contact(self, context: Context) -> np.ndarray:
+        if self._contact_input.HasValue(context):
+            return self._contact_input.Eval(context)
+        return np.zeros(self._n)
+
+    def _initial_memory(self, context: Context) -> np.ndarray:
+        p, beta, M = self._dynamics(self._state_input.Eval(context))
+        beta = beta - self._contact(context)
+        zeros = np.zeros(self._n)
+        return np.concatenate([[1.0], p, zeros, zeros, beta, M.reshape(-1)])
+
+    def step(self, memory: np.ndarray, x: np.ndarray, tau: np.ndarray, contact: np.ndarray):
+        """The memory after one step, from the memory before it, the state x(k+1) reached, the
+        actuation τ(k) applied over the step and the measured contact generalized force."""
+        _, p0, I_prev, r_prev, beta_prev, M_prev = self._split(memory)
+        p, beta, M = self._dynamics(x)
+        beta = beta - contact
+        h, K = self._h, self._K
+        if self._trapezoidal:
+            known = I_prev + h * tau + 0.5 * h * (beta_prev + beta) + 0.5 * h * r_prev
+            r = 2.0 * K * (p - p0 - known) / (2.0 + K * h)
+            I = known + 0.5 * h * r
+        else:
+            v = x[self._plant.num_positions() :]
+            I = I_prev + h * tau + h * beta_prev + (M - M_prev) @ v + h * r_prev
+            r = K * (p - p0 - I)
+        return np.concatenate([[1.0], p0, I, r, beta, M.reshape(-1)])
+
+    def _initialize(self, context: Context, discrete_state) -> None:
+        discrete_state.set_value(self._memory, self._initial_memory(context))
+
+    def _update(self, context: Context, discrete_state) -> None:
+        memory = context.get_discrete_state(self._memory).get_value()
+        if memory[0] < 0.5:  # a context that skipped the initialization event
+            discrete_state.set_value(self._memory, self._initial_memory(context))
+            return
+        x = self._state_input.Eval(context)
+        tau = self._actuation_input.Eval(context)
+        discrete_state.set_value(self._memory, self.step(memory, x, tau, self._contact(context)))
+
+    def _calc_residual(self, context: Context, output) -> None:
+        _, _, c, d, _, _ = self._layout
+        output.SetFromVector(context.get_discrete_state(self._memory).get_value()[c:d])

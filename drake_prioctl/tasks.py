@@ -1,0 +1,234 @@
+"""Task kinds of the paper: position (eq 24), orientation (eq 25), joint-space null-space posture.
+
+A task maps a plant and a plant Context to its kinematics — value, Jacobian J_i and bias
+J̇_i q̇ — and maps those to the error and the command acceleration of its equation. Tasks never own
+a Context; the LeafSystem that calls them does. The observer compensation term −Λ̄_i⁻¹ J̄_i^#ᵀ r of
+eqs 23–25 is added per level by the level controller, not here, because it belongs to the level
+(several tasks can share one level).
+
+Conventions: every task quantity is expressed in the world frame W; x̃ = x_d − x (eq 24).
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceIndex
+from pydrake.systems.framework import Context
+
+from drake_prioctl.errors import ConfigError
+
+_AXES = "xyz"
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskKinematics:
+    """What a task reads of the robot at one tick.
+
+    Args:
+        X_WF: pose of the task frame's point (position tasks) or frame (orientation tasks).
+        J: task Jacobian J_i, (k, nv).
+        bias: J̇_i q̇, (k,).
+    """
+
+    X_WF: RigidTransform
+    J: np.ndarray  # (k, nv)
+    bias: np.ndarray  # (k,)
+
+
+def _positive_gains(field: str, value, k: int) -> np.ndarray:
+    """A gain given as a scalar or k values, all finite and > 0, as a (k,) array."""
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.size == 1:
+        arr = np.full(k, float(arr[0]))
+    if arr.shape != (k,):
+        raise ConfigError(field, value, f"a positive number or a list of {k} positive numbers")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ConfigError(field, value, "positive finite values")
+    return arr
+
+
+def _vector(field: str, value, k: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (k,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(field, list(np.atleast_1d(value)), f"{k} finite numbers")
+    return arr
+
+
+def frame_names(plant: MultibodyPlant) -> list[str]:
+    """Names of every frame of `plant` a task may refer to (body frames and named frames)."""
+    names = set()
+    for m in range(plant.num_model_instances()):
+        for i in plant.GetFrameIndices(ModelInstanceIndex(m)):
+            names.add(plant.get_frame(i).name())
+    return sorted(names - {"world", "__model__", ""})
+
+
+def resolve_frame(plant: MultibodyPlant, field: str, name: str) -> Frame:
+    """The frame called `name` in `plant`, or a ConfigError that lists the frames that exist."""
+    if isinstance(name, str) and plant.HasFrameNamed(name):
+        return plant.GetFrameByName(name)
+    raise ConfigError(field, name, f"a frame of the plant, one of {frame_names(plant)}")
+
+
+class PositionTask:
+    """Drive point P of `frame` to `target` along the selected world axes (eq 24).
+
+    ẍ_c = K_pp x̃ − K_pd ẋ̄ with x̃ = x_d − x, ẋ̄ = J̄_i q̇ the projected task velocity of the
+    level (eq 9); the observer term is the level's.
+
+    Args:
+        plant: finalized MultibodyPlant holding `frame`.
+        name: label used in logs and metrics.
+        frame: name of the frame that carries P, e.g. "lwr_7_link" or "flange".
+        point: P in `frame`, [m].
+        axes: world axes controlled, a non-empty subset of "xyz" in that order.
+        target: desired position of P in world, [m] (3 values; only `axes` are used).
+        kp: stiffness per controlled axis [1/s^2].
+        kd: damping per controlled axis [1/s].
+    """
+
+    kind = "position"
+    units = "m"
+
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        name: str,
+        frame: str,
+        point=(0.0, 0.0, 0.0),
+        axes: str = "xyz",
+        target=(0.0, 0.0, 0.0),
+        kp=400.0,
+        kd=40.0,
+    ):
+        if not axes or any(a not in _AXES for a in axes) or len(set(axes)) != len(axes) or (
+            "".join(sorted(axes, key=_AXES.index)) != axes
+        ):
+            raise ConfigError(f"{name}.axes", axes, 'a non-empty ordered subset of "xyz"')
+        self.name = name
+        self.frame = resolve_frame(plant, f"{name}.frame", frame)
+        self.point = _vector(f"{name}.point", point, 3)
+        self.axes = axes
+        self.rows = np.array([_AXES.index(a) for a in axes])
+        self.target = _vector(f"{name}.target", target, 3)
+        self.dim = len(axes)
+        self.kp = _positive_gains(f"{name}.kp", kp, self.dim)
+        self.kd = _positive_gains(f"{name}.kd", kd, self.dim)
+        self._world = plant.world_frame()
+
+    def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
+        """J_i, (k, nv): rows of the translational Jacobian of P in world."""
+        J = plant.CalcJacobianTranslationalVelocity(
+            context, JacobianWrtVariable.kV, self.frame, self.point, self._world, self._world
+        )
+        return J[self.rows]
+
+    def kinematics(self, plant: MultibodyPlant, context: Context) -> TaskKinematics:
+        X_WF = self.frame.CalcPoseInWorld(context)
+        X_WP = RigidTransform(X_WF.rotation(), X_WF @ self.point)
+        a = plant.CalcBiasTranslationalAcceleration(
+            context, JacobianWrtVariable.kV, self.frame, self.point, self._world, self._world
+        )
+        return TaskKinematics(X_WP, self.jacobian(plant, context), a.reshape(-1)[self.rows])
+
+    def error(self, kin: TaskKinematics) -> np.ndarray:
+        """x̃ = x_d − x on the controlled axes, [m], (k,)."""
+        return (self.target - kin.X_WF.translation())[self.rows]
+
+    def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
+        """ẍ_c of eq 24 without the observer term, (k,)."""
+        return self.kp * self.error(kin) - self.kd * xdot_bar
+
+
+def quaternion_error(R_WD: np.ndarray, R_WE: np.ndarray) -> tuple[float, np.ndarray]:
+    """(η, ε) of the unit quaternion of the mutual rotation between desired D and current E.
+
+    R_ED = R_WEᵀ R_WD is converted to a unit quaternion (η, ε_E) with η ≥ 0, then ε is expressed in
+    world: ε_de = R_WE ε_E (eq 25, PAPER_NOTES). For small errors ε ≈ ½ θ k with k the world axis
+    that turns E toward D, so K_op ε drives E to D.
+
+    About η < 0: a rotation has two quaternions, ±(η, ε). The paper's closed loop has a stable
+    equilibrium at η = 1 and an unstable one at η = −1 (Section 4.2.2) — the same attitude reached
+    the long way round. Taking the representative with η ≥ 0 always drives along the shorter
+    rotation, so the controller never heads for η = −1; the error is continuous except across
+    θ = π, where both directions are equally short. The conversion (Shepperd's method, largest
+    pivot) is exact and finite for any rotation matrix.
+    """
+    R = R_WE.T @ R_WD
+    tr = np.trace(R)
+    diag = np.diag(R)
+    k = int(np.argmax(np.r_[tr, diag]))
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        eta = 0.25 * s
+        eps = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / s
+    else:
+        i = k - 1
+        j, m = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[m, m], 0.0))
+        eps = np.empty(3)
+        eps[i] = 0.25 * s
+        eps[j] = (R[j, i] + R[i, j]) / s
+        eps[m] = (R[m, i] + R[i, m]) / s
+        eta = (R[m, j] - R[j, m]) / s
+    if eta < 0.0:
+        eta, eps = -eta, -eps
+    return float(eta), R_WE @ eps
+
+
+class OrientationTask:
+    """Hold the attitude of `frame` at `target` (eq 25): ẍ_co = K_op ε_de − K_od ω̄_e.
+
+    Args:
+        plant: finalized MultibodyPlant holding `frame`.
+        name: label used in logs and metrics.
+        frame: name of the frame whose attitude is controlled (e.g. "flange").
+        target: desired rotation of the frame in world, a 3×3 rotation matrix.
+        kp: stiffness per world axis [1/s^2] (acts on ε, ≈ half the angle).
+        kd: damping per world axis [1/s].
+    """
+
+    kind = "orientation"
+    units = "rad"
+    dim = 3
+
+    def __init__(self, *, plant: MultibodyPlant, name: str, frame: str, target, kp=400.0, kd=40.0):
+        self.name = name
+        self.frame = resolve_frame(plant, f"{name}.frame", frame)
+        R = np.asarray(target, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not RotationMatrix.IsValid(R, 1e-6):
+            raise ConfigError(f"{name}.target", R.tolist(), "a 3x3 rotation matrix")
+        self.target = R
+        self.kp = _positive_gains(f"{name}.kp", kp, 3)
+        self.kd = _positive_gains(f"{name}.kd", kd, 3)
+        self._world = plant.world_frame()
+        self._origin = np.zeros(3)
+
+    def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
+        """J_ω, (3, nv): the angular-velocity Jacobian of the frame in world."""
+        J = plant.CalcJacobianAngularVelocity(
+            context, JacobianWrtVariable.kV, self.frame, self._world, self._world
+        )
+        return J
+
+    def kinematics(self, plant: MultibodyPlant, context: Context) -> TaskKinematics:
+        a = plant.CalcBiasSpatialAcceleration(
+            context, JacobianWrtVariable.kV, self.frame, self._origin, self._world, self._world
+        )
+        X_WF = self.frame.CalcPoseInWorld(context)
+        return TaskKinematics(X_WF, self.jacobian(plant, context), a.rotational())
+
+    def quaternion(self, kin: TaskKinematics) -> tuple[float, np.ndarray]:
+        """(η, ε_de) of the current error, see `quaternion_error`."""
+        return quaternion_error(self.target, kin.X_WF.rotation().matrix())
+
+    def error(self, kin: TaskKinematics) -> np.ndarray:
+        """ε_de in world, (3,) — ≈ half the rotation angle times its axis."""
+        return self.quaternion(kin)[1]
+
+    def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
+        """ẍ_co of eq 25 without the observer term, (3,)."""
+        return self.kp * self.error(kin) - self.kd * xdot_bar

@@ -1,0 +1,101 @@
+"""Closed-loop simulations: the observer's accuracy and the paper's Case III."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from drake_prioctl.run import simulate
+from drake_prioctl.scenarios import PushConfig, load_scenario
+
+
+def _moving_case3(discretisation: str):
+    """Case III with no pushes and a null-space target 0.3 rad away: the arm moves by itself."""
+    s = load_scenario("case3")
+    s.pushes = []
+    s.observer.discretisation = discretisation
+    s.nullspace.q_desired = list(np.asarray(s.q_initial) + [0.3, 0.0, 0.3, 0.0, 0.3, 0.0, 0.3])
+    return s
+
+
+@pytest.mark.parametrize("discretisation", ["trapezoidal", "momentum_balance"])
+def test_observer_residual_without_push(discretisation):
+    """With no push, while the arm moves through its null space, |r| stays below 1e-3 Nm."""
+    metrics, log = simulate(_moving_case3(discretisation), duration=1.5)
+    assert np.abs(log["v"]).max() > 0.1, "the arm should move"
+    assert np.abs(log["r"]).max() < 1e-3
+
+
+@pytest.mark.parametrize("discretisation", ["trapezoidal", "momentum_balance"])
+def test_observer_tracks_constant_push(discretisation):
+    """Under a constant push, r reaches the pushes' Σ Jᵀ F within 2 % after 5/K_obs (eq 22)."""
+    s = load_scenario("case3")
+    s.observer.discretisation = discretisation
+    K = s.observer.gain
+    s.pushes = [PushConfig(body="lwr_4_link", point=[0, 0, 0.1], force=[0.0, 15.0, 10.0],
+                           start=0.2, end=2.0, ramp=0.01)]
+    _, log = simulate(s, duration=0.2 + 0.01 + 5.0 / K + 0.05)
+    t = log["t"]
+    after = t >= 0.2 + 0.01 + 5.0 / K
+    err = np.linalg.norm(log["r"][after] - log["tau_true"][after], axis=1)
+    size = np.linalg.norm(log["tau_true"][after], axis=1)
+    assert size.min() > 1.0
+    assert (err / size).max() < 0.02
+
+
+@pytest.fixture(scope="module")
+def case3_runs():
+    s = load_scenario("case3")
+    on, log_on = simulate(s, compensate=True)
+    off, log_off = simulate(s, compensate=False)
+    return s, on, log_on, off, log_off
+
+
+def _task(metrics, name):
+    return next(t for t in metrics["tasks"] if t["name"] == name)
+
+
+def test_case3_tasks_stay_exact_with_observer(case3_runs):
+    """Case III with the observer: under the pushes the level-1 EE error peak is ≤ 1 mm and the
+    level-2 wrist error ≤ 2 mm."""
+    _, on, _, _, _ = case3_runs
+    assert _task(on, "ee_xyz")["peak_error_during_pushes"] <= 1e-3
+    assert _task(on, "wrist_xy")["peak_error_during_pushes"] <= 2e-3
+
+
+def test_case3_nullspace_yields_and_returns(case3_runs):
+    """The far push deflects the joints in the null space; after it they return within 0.01 rad
+    of q_d; a push right at the task point moves the configuration much less."""
+    _, on, _, _, _ = case3_runs
+    far, at_task = on["nullspace"]["per_push"][0], on["nullspace"]["per_push"][1]
+    assert far["body"] == "lwr_3_link" and at_task["body"] == "lwr_7_link"
+    assert far["peak_deflection_rad"] > 0.03
+    assert far["deflection_after_rad"] < 0.01
+    assert at_task["peak_deflection_rad"] < 0.5 * far["peak_deflection_rad"]
+    assert on["nullspace"]["final_joint_error"] < 0.01
+
+
+def test_case3_observer_off_is_worse(case3_runs):
+    """Without the observer compensation the peak task error is at least 3× larger."""
+    _, on, _, off, _ = case3_runs
+    for name in ("ee_xyz", "wrist_xy"):
+        assert _task(off, name)["peak_error_during_pushes"] >= 3 * _task(on, name)[
+            "peak_error_during_pushes"]
+
+
+def test_case3_priority_audit_and_estimate(case3_runs):
+    """Over the run eqs 13 and 14 hold to 1e-9, and the estimate follows the pushes."""
+    _, on, log, _, _ = case3_runs
+    assert on["priority_audit"]["eq13_max_residual"] < 1e-9
+    assert on["priority_audit"]["eq14_max_residual"] < 1e-9
+    assert on["observer_estimate"]["peak_true"] > 5.0
+    assert on["observer_estimate"]["rms_error"] < 0.1 * on["observer_estimate"]["peak_true"]
+    assert np.all(np.isfinite(log["tau"]))
+
+
+def test_scenario_not_mutated():
+    """simulate() works on a copy: the caller's scenario is unchanged."""
+    s = load_scenario("case3")
+    before = copy.deepcopy(s)
+    simulate(s, compensate=False, duration=0.05)
+    assert s == before
