@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -63,6 +64,34 @@ def cmd_run(args) -> int:
     return 0
 
 
+def stable_graphviz(dot: str) -> str:
+    """`dot` with Drake's system ids renumbered by first appearance.
+
+    GetGraphvizString names nodes and clusters after system ids, which depend on how many systems
+    the process created before, and lists edges in an order that varies between processes;
+    renumbering and sorting the edges make the file a function of the diagram alone.
+    """
+    ids: dict[str, str] = {}
+
+    def renumber(match: re.Match) -> str:
+        key = match.group(2)
+        ids.setdefault(key, str(len(ids)))
+        return match.group(1) + ids[key]
+
+    lines = re.sub(r"(digraph _|cluster|\bs)(\d+)", renumber, dot).split("\n")
+    # Edges come in an order that varies between processes: sort each run of edge lines.
+    out: list[str] = []
+    run: list[str] = []
+    for line in lines + [""]:
+        if " -> " in line:
+            run.append(line)
+            continue
+        out += sorted(run)
+        run = []
+        out.append(line)
+    return "\n".join(out[:-1])
+
+
 def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
     """Write <out_dir>/<name>.dot, and .svg when graphviz's `dot` is installed."""
     from drake_prioctl.scenarios import build_scenario, load_scenario
@@ -70,7 +99,7 @@ def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
     built = build_scenario(load_scenario(name))
     out_dir.mkdir(parents=True, exist_ok=True)
     dot = out_dir / f"{built.scenario.name}.dot"
-    dot.write_text(built.diagram.GetGraphvizString(max_depth=1))
+    dot.write_text(stable_graphviz(built.diagram.GetGraphvizString(max_depth=1)))
     written = [dot]
     if shutil.which("dot"):
         svg = dot.with_suffix(".svg")

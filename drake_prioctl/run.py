@@ -63,8 +63,10 @@ class _Recorder:
         sys = self.built.systems
         t = root_context.get_time()
         t0 = time.perf_counter()
-        tau = sys["torque_sum"].get_output_port().Eval(
-            sys["torque_sum"].GetMyContextFromRoot(root_context)
+        tau = (
+            sys["torque_sum"]
+            .get_output_port()
+            .Eval(sys["torque_sum"].GetMyContextFromRoot(root_context))
         )
         self.tick_s.append(time.perf_counter() - t0)
         plant_ctx = self.plant.GetMyContextFromRoot(root_context)
@@ -80,7 +82,12 @@ class _Recorder:
             return EventStatus.Failed(self.diagram, self.diverged)
         n = len(x) // 2
         for key, value in (
-            ("t", t), ("q", x[:n]), ("v", x[n:]), ("r", r), ("tau_true", tau_true), ("tau", tau)
+            ("t", t),
+            ("q", x[:n]),
+            ("v", x[n:]),
+            ("r", r),
+            ("tau_true", tau_true),
+            ("tau", tau),
         ):
             self.rows[key].append(np.copy(value))
         for k, level in enumerate(self.levels):
@@ -106,8 +113,13 @@ def _push_mask(built: BuiltScenario, t: np.ndarray) -> np.ndarray:
     return np.array([any(p.scale(ti) > 0 for p in pushes) for ti in t], dtype=bool)
 
 
-def compute_metrics(built: BuiltScenario, log: dict[str, np.ndarray], wall_s: float,
-                    tick_s: list[float], audit: tuple[float, float]) -> dict:
+def compute_metrics(
+    built: BuiltScenario,
+    log: dict[str, np.ndarray],
+    wall_s: float,
+    tick_s: list[float],
+    audit: tuple[float, float],
+) -> dict:
     """The metrics of a run (see README): tasks, observer, null space, priority audit, speed."""
     s = built.scenario
     t = log["t"]

@@ -21,6 +21,7 @@ from drake_prioctl.hierarchy import prioritize
 from drake_prioctl.models import ROBOTS, get_robot
 from drake_prioctl.scene import BoxConfig, add_scene
 from drake_prioctl.systems.controller import (
+    ArmDynamicsSystem,
     GravityCoriolisCompensation,
     NullSpaceImpedance,
     TaskHierarchy,
@@ -198,10 +199,11 @@ def resolved(scenario: Scenario) -> Scenario:
     checked by `build_scenario` before any simulation.
     """
     s = copy.deepcopy(scenario)
-    get_robot(s.robot)
-    n = 7
+    n = len(get_robot(s.robot).joints)
     s.q_initial = list(_finite("q_initial", s.q_initial or PAPER_Q, n))
-    s.nullspace.q_desired = list(_finite("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n))
+    s.nullspace.q_desired = list(
+        _finite("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n)
+    )
     if not (np.isfinite(s.duration) and s.duration > 0):
         raise ConfigError("duration", s.duration, "a positive time [s]")
     if not (np.isfinite(s.time_step) and 0 < s.time_step <= 0.01):
@@ -249,7 +251,9 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
         tasks = []
         for j, cfg in enumerate(level.tasks):
             field = f"levels[{i}].tasks[{j}]"
-            common = dict(plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd)
+            common = dict(
+                plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
+            )
             if cfg.kind == "position":
                 probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
                 if cfg.target:
@@ -276,7 +280,9 @@ def check_ranks(plant: MultibodyPlant, levels, scenario: Scenario) -> None:
     M = plant.CalcMassMatrix(context)
     jacobians = [np.vstack([t.jacobian(plant, context) for t in level]) for level in levels]
     try:
-        prioritize(M, jacobians, method=scenario.hierarchy.method, damping=scenario.hierarchy.damping)
+        prioritize(
+            M, jacobians, method=scenario.hierarchy.method, damping=scenario.hierarchy.damping
+        )
     except HierarchyError as e:
         raise HierarchyError(f"at q_initial = {scenario.q_initial}: {e}") from e
 
@@ -286,7 +292,7 @@ def add_controller(
 ) -> dict[str, object]:
     """Wire the whole controller–observer of `scenario` to `plant` (finalized, in `builder`).
 
-    Systems are added by name: "hierarchy", "level_1" … "level_{l-1}", "nullspace",
+    Systems are added by name: "dynamics", "hierarchy", "level_1" … "level_{l-1}", "nullspace",
     "gravity_coriolis", "observer", "torque_sum"; the sum drives the plant's actuation input and
     the observer reads the plant's net actuation. Returns the systems by name.
     """
@@ -295,6 +301,11 @@ def add_controller(
     check_ranks(plant, levels, s)
     n = plant.num_velocities()
     systems: dict[str, object] = {}
+    needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
+    dynamics = builder.AddNamedSystem(
+        "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
+    )
+    systems["dynamics"] = dynamics
     hierarchy = builder.AddNamedSystem(
         "hierarchy",
         TaskHierarchy(
@@ -309,7 +320,7 @@ def add_controller(
     observer = builder.AddNamedSystem(
         "observer",
         MomentumObserver(
-            plant=plant,
+            num_velocities=n,
             gain=s.observer.gain,
             time_step=s.time_step,
             discretisation=s.observer.discretisation,
@@ -324,8 +335,9 @@ def add_controller(
                 level=i, tasks=tasks, num_velocities=n, compensate=s.observer.compensate
             ),
         )
-        builder.Connect(observer.get_output_port(), level.GetInputPort(
-            "external_generalized_force_estimated"))
+        builder.Connect(
+            observer.get_output_port(), level.GetInputPort("external_generalized_force_estimated")
+        )
         torque_sources.append(level)
         systems[f"level_{i + 1}"] = level
     nullspace = builder.AddNamedSystem(
@@ -345,12 +357,17 @@ def add_controller(
     total = builder.AddNamedSystem("torque_sum", Adder(len(torque_sources), n))
     systems["torque_sum"] = total
     for k, source in enumerate(torque_sources):
-        builder.Connect(source.GetOutputPort("generalized_force_commanded"), total.get_input_port(k))
-        builder.Connect(hierarchy.GetOutputPort("hierarchy"), source.GetInputPort("hierarchy"))
-    builder.Connect(plant.get_state_output_port(), hierarchy.GetInputPort("state_estimated"))
-    builder.Connect(plant.get_state_output_port(), observer.GetInputPort("state_estimated"))
-    builder.Connect(plant.get_net_actuation_output_port(), observer.GetInputPort(
-        "actuation_measured"))
+        builder.Connect(
+            source.GetOutputPort("generalized_force_commanded"), total.get_input_port(k)
+        )
+    for reader in torque_sources[:-1]:  # the levels and the null space
+        builder.Connect(hierarchy.GetOutputPort("hierarchy"), reader.GetInputPort("hierarchy"))
+    for reader in (hierarchy, observer, compensation):
+        builder.Connect(dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics"))
+    builder.Connect(plant.get_state_output_port(), dynamics.GetInputPort("state_estimated"))
+    builder.Connect(
+        plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
+    )
     builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
     return systems
 
@@ -383,7 +400,9 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
             ],
         ),
     )
-    builder.Connect(pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    builder.Connect(
+        pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
+    )
     builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
     systems["pushes"] = pushes
     systems["scene_graph"] = scene_graph

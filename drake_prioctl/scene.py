@@ -80,9 +80,7 @@ def add_box(plant: MultibodyPlant, box: BoxConfig) -> None:
     plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WB)
     shape = Box(*box.size)
     props = ProximityProperties()
-    AddContactMaterial(
-        friction=CoulombFriction(box.friction, box.friction), properties=props
-    )
+    AddContactMaterial(friction=CoulombFriction(box.friction, box.friction), properties=props)
     props.AddProperty("material", "relaxation_time", box.relaxation_time)
     if box.hydroelastic == "compliant":
         AddCompliantHydroelasticProperties(box.resolution_hint, box.hydroelastic_modulus, props)

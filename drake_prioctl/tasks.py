@@ -12,7 +12,7 @@ Conventions: every task quantity is expressed in the world frame W; x̃ = x_d �
 import dataclasses
 
 import numpy as np
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import Context
@@ -87,6 +87,7 @@ class PositionTask:
         target: desired position of P in world, [m] (3 values; only `axes` are used).
         kp: stiffness per controlled axis [1/s^2].
         kd: damping per controlled axis [1/s].
+        field: where the task came from, used to name the bad field in errors (default `name`).
     """
 
     kind = "position"
@@ -103,20 +104,25 @@ class PositionTask:
         target=(0.0, 0.0, 0.0),
         kp=400.0,
         kd=40.0,
+        field: str | None = None,
     ):
-        if not axes or any(a not in _AXES for a in axes) or len(set(axes)) != len(axes) or (
-            "".join(sorted(axes, key=_AXES.index)) != axes
+        f = field or name
+        if (
+            not axes
+            or any(a not in _AXES for a in axes)
+            or len(set(axes)) != len(axes)
+            or ("".join(sorted(axes, key=_AXES.index)) != axes)
         ):
-            raise ConfigError(f"{name}.axes", axes, 'a non-empty ordered subset of "xyz"')
+            raise ConfigError(f"{f}.axes", axes, 'a non-empty ordered subset of "xyz"')
         self.name = name
-        self.frame = resolve_frame(plant, f"{name}.frame", frame)
-        self.point = _vector(f"{name}.point", point, 3)
+        self.frame = resolve_frame(plant, f"{f}.frame", frame)
+        self.point = _vector(f"{f}.point", point, 3)
         self.axes = axes
         self.rows = np.array([_AXES.index(a) for a in axes])
-        self.target = _vector(f"{name}.target", target, 3)
+        self.target = _vector(f"{f}.target", target, 3)
         self.dim = len(axes)
-        self.kp = _positive_gains(f"{name}.kp", kp, self.dim)
-        self.kd = _positive_gains(f"{name}.kd", kd, self.dim)
+        self.kp = _positive_gains(f"{f}.kp", kp, self.dim)
+        self.kd = _positive_gains(f"{f}.kd", kd, self.dim)
         self._world = plant.world_frame()
 
     def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
@@ -189,21 +195,38 @@ class OrientationTask:
         target: desired rotation of the frame in world, a 3×3 rotation matrix.
         kp: stiffness per world axis [1/s^2] (acts on ε, ≈ half the angle).
         kd: damping per world axis [1/s].
+        field: where the task came from, used to name the bad field in errors (default `name`).
     """
 
     kind = "orientation"
     units = "rad"
     dim = 3
 
-    def __init__(self, *, plant: MultibodyPlant, name: str, frame: str, target, kp=400.0, kd=40.0):
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        name: str,
+        frame: str,
+        target,
+        kp=400.0,
+        kd=40.0,
+        field: str | None = None,
+    ):
+        f = field or name
         self.name = name
-        self.frame = resolve_frame(plant, f"{name}.frame", frame)
+        self.frame = resolve_frame(plant, f"{f}.frame", frame)
         R = np.asarray(target, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not RotationMatrix.IsValid(R, 1e-6):
-            raise ConfigError(f"{name}.target", R.tolist(), "a 3x3 rotation matrix")
+        if (
+            R.shape != (3, 3)
+            or not np.all(np.isfinite(R))
+            or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+            or np.linalg.det(R) < 0
+        ):
+            raise ConfigError(f"{f}.target", R.tolist(), "a 3x3 rotation matrix")
         self.target = R
-        self.kp = _positive_gains(f"{name}.kp", kp, 3)
-        self.kd = _positive_gains(f"{name}.kd", kd, 3)
+        self.kp = _positive_gains(f"{f}.kp", kp, 3)
+        self.kd = _positive_gains(f"{f}.kd", kd, 3)
         self._world = plant.world_frame()
         self._origin = np.zeros(3)
 

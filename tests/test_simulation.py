@@ -32,8 +32,16 @@ def test_observer_tracks_constant_push(discretisation):
     s = load_scenario("case3")
     s.observer.discretisation = discretisation
     K = s.observer.gain
-    s.pushes = [PushConfig(body="lwr_4_link", point=[0, 0, 0.1], force=[0.0, 15.0, 10.0],
-                           start=0.2, end=2.0, ramp=0.01)]
+    s.pushes = [
+        PushConfig(
+            body="lwr_4_link",
+            point=[0, 0, 0.1],
+            force=[0.0, 15.0, 10.0],
+            start=0.2,
+            end=2.0,
+            ramp=0.01,
+        )
+    ]
     _, log = simulate(s, duration=0.2 + 0.01 + 5.0 / K + 0.05)
     t = log["t"]
     after = t >= 0.2 + 0.01 + 5.0 / K
@@ -79,8 +87,10 @@ def test_case3_observer_off_is_worse(case3_runs):
     """Without the observer compensation the peak task error is at least 3× larger."""
     _, on, _, off, _ = case3_runs
     for name in ("ee_xyz", "wrist_xy"):
-        assert _task(off, name)["peak_error_during_pushes"] >= 3 * _task(on, name)[
-            "peak_error_during_pushes"]
+        assert (
+            _task(off, name)["peak_error_during_pushes"]
+            >= 3 * _task(on, name)["peak_error_during_pushes"]
+        )
 
 
 def test_case3_priority_audit_and_estimate(case3_runs):

@@ -9,6 +9,7 @@ from pydrake.systems.framework import DiagramBuilder
 from drake_prioctl.models import PAPER_Q, add_robot
 from drake_prioctl.scenarios import build_scenario, load_scenario, make_tasks, resolved
 from drake_prioctl.systems.controller import (
+    ArmDynamicsSystem,
     GravityCoriolisCompensation,
     NullSpaceImpedance,
     TaskHierarchy,
@@ -33,14 +34,24 @@ def case3():
     plant.Finalize()
     levels = make_tasks(plant, scenario)
     hierarchy = TaskHierarchy(plant=plant, levels=levels, q_reference=scenario.q_initial)
+    hierarchy.dynamics = ArmDynamicsSystem(plant=plant)
     rng = np.random.default_rng(3)
     x = np.r_[np.asarray(PAPER_Q) + 0.1 * rng.standard_normal(7), 0.5 * rng.standard_normal(7)]
     return scenario, plant, levels, hierarchy, x
 
 
+def _dynamics(hierarchy, x):
+    """The arm_dynamics value at x, through the ArmDynamicsSystem's port."""
+    ctx = hierarchy.dynamics.CreateDefaultContext()
+    hierarchy.dynamics.GetInputPort("state_estimated").FixValue(ctx, x)
+    return hierarchy.dynamics.GetOutputPort("arm_dynamics").Eval(ctx)
+
+
 def _snapshot(hierarchy, x):
     ctx = hierarchy.CreateDefaultContext()
-    hierarchy.GetInputPort("state_estimated").FixValue(ctx, x)
+    hierarchy.GetInputPort("arm_dynamics").FixValue(
+        ctx, AbstractValue.Make(_dynamics(hierarchy, x))
+    )
     return hierarchy.GetOutputPort("hierarchy").Eval(ctx)
 
 
@@ -52,20 +63,31 @@ def test_port_names():
     scenario = resolved(load_scenario("case3"))
     levels = make_tasks(plant, scenario)
     expected = {
+        ArmDynamicsSystem(plant=plant): (["state_estimated"], ["arm_dynamics"]),
         TaskHierarchy(plant=plant, levels=levels, q_reference=PAPER_Q): (
-            ["state_estimated"], ["hierarchy"]),
+            ["arm_dynamics"],
+            ["hierarchy"],
+        ),
         TaskLevelController(level=0, tasks=levels[0], num_velocities=7): (
             ["hierarchy", "external_generalized_force_estimated"],
-            ["generalized_force_commanded", "task_error"]),
+            ["generalized_force_commanded", "task_error"],
+        ),
         NullSpaceImpedance(q_desired=PAPER_Q, stiffness=30.0, damping=5.0): (
-            ["hierarchy"], ["generalized_force_commanded"]),
+            ["hierarchy"],
+            ["generalized_force_commanded"],
+        ),
         GravityCoriolisCompensation(num_velocities=7): (
-            ["hierarchy"], ["generalized_force_commanded"]),
-        MomentumObserver(plant=plant, gain=100.0, time_step=1e-3): (
-            ["state_estimated", "actuation_measured", "contact_generalized_force_measured"],
-            ["external_generalized_force_estimated"]),
+            ["arm_dynamics"],
+            ["generalized_force_commanded"],
+        ),
+        MomentumObserver(num_velocities=7, gain=100.0, time_step=1e-3): (
+            ["arm_dynamics", "actuation_measured", "contact_generalized_force_measured"],
+            ["external_generalized_force_estimated"],
+        ),
         PushSource(plant=plant, pushes=[]): (
-            ["state"], ["spatial_forces", "external_generalized_force"]),
+            ["state"],
+            ["spatial_forces", "external_generalized_force"],
+        ),
     }
     for system, (inputs, outputs) in expected.items():
         assert _ports(system) == (inputs, outputs), type(system).__name__
@@ -90,8 +112,9 @@ def test_torque_law_gives_eq20_closed_loop(case3):
     for i, c in enumerate(controllers):
         level = snap.hierarchy.levels[i]
         xddot_bar = level.Jbar @ vdot + snap.bias[i]
-        np.testing.assert_allclose(xddot_bar, c.command(snap), atol=1e-9 * (1 + np.abs(
-            c.command(snap)).max()))
+        np.testing.assert_allclose(
+            xddot_bar, c.command(snap), atol=1e-9 * (1 + np.abs(c.command(snap)).max())
+        )
 
 
 def test_nullspace_torque_does_not_reach_tasks(case3):
@@ -121,9 +144,11 @@ def test_compensation_switch(case3):
     on.GetInputPort("hierarchy").FixValue(ctx, AbstractValue.Make(snap))
     on.GetInputPort("external_generalized_force_estimated").FixValue(ctx, r)
     np.testing.assert_allclose(
-        on.GetOutputPort("generalized_force_commanded").Eval(ctx), on.torque(snap, r))
+        on.GetOutputPort("generalized_force_commanded").Eval(ctx), on.torque(snap, r)
+    )
     np.testing.assert_allclose(
-        on.GetOutputPort("task_error").Eval(ctx), levels[1][0].error(snap.kinematics[1][0]))
+        on.GetOutputPort("task_error").Eval(ctx), levels[1][0].error(snap.kinematics[1][0])
+    )
 
 
 def test_level2_bias_matches_finite_difference(case3):
@@ -133,8 +158,9 @@ def test_level2_bias_matches_finite_difference(case3):
     q, v = x[:7], x[7:]
     snap = _snapshot(hierarchy, x)
     dt = 1e-6
-    plus = hierarchy.compute(np.r_[q + dt * v, v]).hierarchy.levels[1].Jbar
-    minus = hierarchy.compute(np.r_[q - dt * v, v]).hierarchy.levels[1].Jbar
+    plus = hierarchy.compute(hierarchy.dynamics.compute(np.r_[q + dt * v, v]))
+    minus = hierarchy.compute(hierarchy.dynamics.compute(np.r_[q - dt * v, v]))
+    plus, minus = plus.hierarchy.levels[1].Jbar, minus.hierarchy.levels[1].Jbar
     fd = (plus - minus) / (2 * dt) @ v
     np.testing.assert_allclose(snap.bias[1], fd, rtol=1e-5, atol=1e-6)
 
@@ -145,7 +171,7 @@ def test_gravity_coriolis_compensation(case3):
     snap = _snapshot(hierarchy, x)
     sys = GravityCoriolisCompensation(num_velocities=7)
     ctx = sys.CreateDefaultContext()
-    sys.GetInputPort("hierarchy").FixValue(ctx, AbstractValue.Make(snap))
+    sys.GetInputPort("arm_dynamics").FixValue(ctx, AbstractValue.Make(snap.dynamics))
     pc = plant.CreateDefaultContext()
     plant.SetPositionsAndVelocities(pc, x)
     np.testing.assert_allclose(
@@ -176,10 +202,16 @@ def test_push_source_profile_and_ground_truth():
     from pydrake.multibody.tree import JacobianWrtVariable
 
     J = plant.CalcJacobianTranslationalVelocity(
-        pc, JacobianWrtVariable.kV, plant.GetFrameByName("lwr_4_link"), [0, 0, 0.1],
-        plant.world_frame(), plant.world_frame())
+        pc,
+        JacobianWrtVariable.kV,
+        plant.GetFrameByName("lwr_4_link"),
+        [0, 0, 0.1],
+        plant.world_frame(),
+        plant.world_frame(),
+    )
     np.testing.assert_allclose(
-        source.GetOutputPort("external_generalized_force").Eval(ctx), J.T @ push.force, atol=1e-12)
+        source.GetOutputPort("external_generalized_force").Eval(ctx), J.T @ push.force, atol=1e-12
+    )
     ctx.SetTime(2.5)
     assert len(source.GetOutputPort("spatial_forces").Eval(ctx)) == 0
 
@@ -189,10 +221,11 @@ def test_observer_alone_initialises_to_zero():
     plant = MultibodyPlant(1e-3)
     add_robot(plant, "lwr4plus")
     plant.Finalize()
-    obs = MomentumObserver(plant=plant, gain=100.0, time_step=1e-3)
+    obs = MomentumObserver(num_velocities=7, gain=100.0, time_step=1e-3)
     ctx = obs.CreateDefaultContext()
     x = np.r_[PAPER_Q, 0.3 * np.ones(7)]
-    obs.GetInputPort("state_estimated").FixValue(ctx, x)
+    dynamics = ArmDynamicsSystem(plant=plant).compute(x)
+    obs.GetInputPort("arm_dynamics").FixValue(ctx, AbstractValue.Make(dynamics))
     obs.GetInputPort("actuation_measured").FixValue(ctx, np.zeros(7))
     np.testing.assert_array_equal(obs.get_output_port().Eval(ctx), np.zeros(7))
     state = ctx.get_discrete_state_vector().CopyToVector()
@@ -208,8 +241,19 @@ def test_diagram_holds_separate_systems():
     as separate named systems, wired to the plant."""
     built = build_scenario(load_scenario("case3"))
     names = {s.get_name() for s in built.diagram.GetSystems()}
-    assert {"observer", "level_1", "level_2", "nullspace", "gravity_coriolis", "hierarchy",
-            "torque_sum", "pushes", "plant", "scene_graph"} <= names
+    assert {
+        "observer",
+        "level_1",
+        "level_2",
+        "nullspace",
+        "gravity_coriolis",
+        "dynamics",
+        "hierarchy",
+        "torque_sum",
+        "pushes",
+        "plant",
+        "scene_graph",
+    } <= names
     assert isinstance(built.systems["observer"], MomentumObserver)
     assert isinstance(built.systems["nullspace"], NullSpaceImpedance)
     assert all(isinstance(built.systems[f"level_{i}"], TaskLevelController) for i in (1, 2))
@@ -229,8 +273,11 @@ def test_builder_in_user_diagram():
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
     plant.SetPositions(plant.GetMyMutableContextFromRoot(ctx), PAPER_Q)
-    tau = systems["torque_sum"].get_output_port().Eval(
-        systems["torque_sum"].GetMyContextFromRoot(ctx))
+    tau = (
+        systems["torque_sum"]
+        .get_output_port()
+        .Eval(systems["torque_sum"].GetMyContextFromRoot(ctx))
+    )
     pc = plant.GetMyContextFromRoot(ctx)
     # At rest on target the controller only holds gravity.
     np.testing.assert_allclose(tau, -plant.CalcGravityGeneralizedForces(pc), atol=1e-9)

@@ -6,10 +6,12 @@ The torque law is eq 19 as read in PAPER_NOTES:
 
 one term per system: `TaskLevelController` (levels 1..l−1, eqs 23–25 with their observer term
 −Λ̄_i⁻¹ J̄_i^#ᵀ r, so Λ̄_i times it is −J̄_i^#ᵀ r), `NullSpaceImpedance` (level l, eq 26) and
-`GravityCoriolisCompensation` (C q̇ + g). `TaskHierarchy` computes the dynamics, the task
-kinematics and eqs 6–15 once per tick and hands them to the others on one abstract port, so no
-stage recomputes them and none adds a delay: every output is a direct function of x(k) (and of
-r(k), itself a direct function of x(k)), evaluated when the plant steps.
+`GravityCoriolisCompensation` (C q̇ + g). `ArmDynamicsSystem` computes M, C q̇, τ_g and Ṁ once
+per tick, `TaskHierarchy` the task kinematics and eqs 6–15; they hand them to the others on
+abstract ports, so no stage recomputes them and none adds a delay: every output is a direct
+function of x(k) (and of r(k), stored by the observer when the plant reached x(k)), evaluated when
+the plant takes its next step. The observer's update at tick k−1 already evaluates both at x(k);
+the controller at tick k reuses them from the cache.
 """
 
 import dataclasses
@@ -36,6 +38,90 @@ class ArmDynamics:
     M: np.ndarray  # (nv, nv)
     Cv: np.ndarray  # (nv,)
     tau_g: np.ndarray  # (nv,)
+    M_dot: np.ndarray | None = None  # (nv, nv) Ṁ along q̇, when asked for
+
+
+def finite_difference_step(v: np.ndarray) -> float:
+    """ε of the central differences along q̇ (q ± ε q̇): a joint step of 1e-6 rad at most; 0 at
+    rest (derivatives along q̇ = 0 are zero)."""
+    speed = float(np.max(np.abs(v))) if v.size else 0.0
+    return 1e-6 / speed if speed > 1e-12 else 0.0
+
+
+def compute_arm_dynamics(
+    plant: MultibodyPlant, x: np.ndarray, contexts, with_M_dot: bool = False
+) -> ArmDynamics:
+    """ArmDynamics at state x, using three scratch plant contexts (overwritten here).
+
+    Ṁ comes from a central difference of M along q̇ (Drake gives C q̇ but not C, nor Ṁ): one
+    direction, two mass matrices, 1e-9 relative accuracy.
+    """
+    ctx, ctx_plus, ctx_minus = contexts
+    nq = plant.num_positions()
+    plant.SetPositionsAndVelocities(ctx, x)
+    q, v = x[:nq], x[nq:]
+    M = plant.CalcMassMatrix(ctx)
+    M_dot = None
+    if with_M_dot:
+        eps = finite_difference_step(v)
+        if eps > 0.0:
+            plant.SetPositions(ctx_plus, q + eps * v)
+            plant.SetPositions(ctx_minus, q - eps * v)
+            M_dot = (plant.CalcMassMatrix(ctx_plus) - plant.CalcMassMatrix(ctx_minus)) / (2 * eps)
+        else:
+            M_dot = np.zeros_like(M)
+    return ArmDynamics(
+        q=q,
+        v=v,
+        M=M,
+        Cv=plant.CalcBiasTerm(ctx),
+        tau_g=plant.CalcGravityGeneralizedForces(ctx),
+        M_dot=M_dot,
+    )
+
+
+class ArmDynamicsSystem(LeafSystem):
+    """M, C q̇, τ_g (and Ṁ) of the robot at the estimated state, once per tick for all readers.
+
+    The observer, the hierarchy and the compensation all read this one port, so the dynamics are
+    computed once per tick. The plant contexts held here are scratch space, overwritten before
+    every use: the system has no hidden state.
+
+    .. pydrake_system::
+
+        name: ArmDynamicsSystem
+        input_ports:
+        - state_estimated
+        output_ports:
+        - arm_dynamics
+
+    Args:
+        plant: finalized plant of the robot.
+        with_M_dot: also compute Ṁ (the trapezoidal observer and levels below the first need it).
+    """
+
+    def __init__(self, *, plant: MultibodyPlant, with_M_dot: bool = True):
+        super().__init__()
+        self._plant = plant
+        self._contexts = tuple(plant.CreateDefaultContext() for _ in range(3))
+        self._with_M_dot = bool(with_M_dot)
+        self.with_M_dot = self._with_M_dot
+        self._state_input = self.DeclareVectorInputPort(
+            "state_estimated", plant.num_positions() + plant.num_velocities()
+        )
+        self.DeclareAbstractOutputPort(
+            "arm_dynamics",
+            lambda: AbstractValue.Make(None),
+            self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self._state_input.get_index())},
+        )
+
+    def compute(self, x: np.ndarray) -> ArmDynamics:
+        """The ArmDynamics at state x."""
+        return compute_arm_dynamics(self._plant, x, self._contexts, self._with_M_dot)
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.compute(self._state_input.Eval(context)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,11 +151,11 @@ def _stack_levels(levels) -> list[list]:
 
 
 class TaskHierarchy(LeafSystem):
-    """Per tick: M, C q̇, τ_g, the task kinematics and the prioritized projections of eqs 6–15.
+    """Per tick: the task kinematics and the prioritized projections of eqs 6–15.
 
     The bias J̄̇_i q̇ of level 1 is Drake's exact J̇_1 q̇. Below level 1 it needs J̄̇_i, which
-    involves Ṁ and the matrices J̇_j: both come from one central difference of M and of the task
-    Jacobians along q̇ (two extra configurations), and `prioritize` differentiates eqs 6–11 exactly
+    involves Ṁ (from `arm_dynamics`) and the matrices J̇_j, from a central difference of the task
+    Jacobians along q̇ (two extra configurations); `prioritize` differentiates eqs 6–11 exactly
     from them. The null-space level needs no bias (eq 26 as read in PAPER_NOTES).
 
     The Ott column split of each Z_i is chosen once, at construction, from `q_reference`, and kept
@@ -82,7 +168,7 @@ class TaskHierarchy(LeafSystem):
 
         name: TaskHierarchy
         input_ports:
-        - state_estimated
+        - arm_dynamics
         output_ports:
         - hierarchy
 
@@ -111,7 +197,6 @@ class TaskHierarchy(LeafSystem):
         self._ctx = plant.CreateDefaultContext()
         self._ctx_plus = plant.CreateDefaultContext()
         self._ctx_minus = plant.CreateDefaultContext()
-        self._nq = plant.num_positions()
         self._need_derivatives = len(self._levels) >= 2
         self.levels = self._levels
         # Choose the Ott splits at the reference configuration and keep them.
@@ -120,56 +205,48 @@ class TaskHierarchy(LeafSystem):
         M = plant.CalcMassMatrix(self._ctx)
         jacobians = [self._jacobian(level, self._ctx) for level in self._levels]
         self._columns = prioritize(M, jacobians, method=method, damping=self._damping).columns
-        self._state_input = self.DeclareVectorInputPort(
-            "state_estimated", plant.num_positions() + plant.num_velocities()
+        self._dynamics_input = self.DeclareAbstractInputPort(
+            "arm_dynamics", AbstractValue.Make(None)
         )
         self.DeclareAbstractOutputPort(
             "hierarchy",
             lambda: AbstractValue.Make(None),
             self._calc_snapshot,
-            prerequisites_of_calc={self.input_port_ticket(self._state_input.get_index())},
+            prerequisites_of_calc={self.input_port_ticket(self._dynamics_input.get_index())},
         )
 
     def _jacobian(self, level, context) -> np.ndarray:
         return np.vstack([task.jacobian(self._plant, context) for task in level])
 
-    def compute(self, x: np.ndarray) -> HierarchySnapshot:
-        """The snapshot at state x — the pure computation behind the output port."""
+    def compute(self, dynamics: ArmDynamics) -> HierarchySnapshot:
+        """The snapshot at the state of `dynamics` — the pure computation behind the port."""
         plant, ctx = self._plant, self._ctx
-        plant.SetPositionsAndVelocities(ctx, x)
-        q, v = x[: self._nq], x[self._nq :]
-        M = plant.CalcMassMatrix(ctx)
-        dynamics = ArmDynamics(
-            q=q,
-            v=v,
-            M=M,
-            Cv=plant.CalcBiasTerm(ctx),
-            tau_g=plant.CalcGravityGeneralizedForces(ctx),
-        )
+        q, v = dynamics.q, dynamics.v
+        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
         kinematics = tuple(
             tuple(task.kinematics(plant, ctx) for task in level) for level in self._levels
         )
         jacobians = [np.vstack([k.J for k in level]) for level in kinematics]
         M_dot = jacobian_dots = None
-        speed = float(np.max(np.abs(v))) if v.size else 0.0
         if self._need_derivatives:
-            if speed > 1e-12:
-                eps = 1e-6 / speed
+            if dynamics.M_dot is None:
+                raise ConfigError(
+                    "arm_dynamics.M_dot", None, "Ṁ (ArmDynamicsSystem(with_M_dot=True))"
+                )
+            M_dot = dynamics.M_dot
+            eps = finite_difference_step(v)
+            if eps > 0.0:
                 plant.SetPositions(self._ctx_plus, q + eps * v)
                 plant.SetPositions(self._ctx_minus, q - eps * v)
-                M_dot = (
-                    plant.CalcMassMatrix(self._ctx_plus) - plant.CalcMassMatrix(self._ctx_minus)
-                ) / (2 * eps)
                 jacobian_dots = [
                     (self._jacobian(level, self._ctx_plus) - self._jacobian(level, self._ctx_minus))
                     / (2 * eps)
                     for level in self._levels
                 ]
             else:
-                M_dot = np.zeros_like(M)
                 jacobian_dots = [np.zeros_like(J) for J in jacobians]
         hierarchy = prioritize(
-            M,
+            dynamics.M,
             jacobians,
             M_dot=M_dot,
             jacobian_dots=jacobian_dots,
@@ -184,7 +261,7 @@ class TaskHierarchy(LeafSystem):
         return HierarchySnapshot(dynamics, hierarchy, kinematics, tuple(bias), xdot_bar)
 
     def _calc_snapshot(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.compute(self._state_input.Eval(context)))
+        output.set_value(self.compute(self._dynamics_input.Eval(context)))
 
 
 class TaskLevelController(LeafSystem):
@@ -220,9 +297,7 @@ class TaskLevelController(LeafSystem):
         self._compensate = bool(compensate)
         self.compensate = self._compensate
         self.tasks = self._tasks
-        self._hierarchy_input = self.DeclareAbstractInputPort(
-            "hierarchy", AbstractValue.Make(None)
-        )
+        self._hierarchy_input = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._residual_input = self.DeclareVectorInputPort(
             "external_generalized_force_estimated", num_velocities
         )
@@ -259,7 +334,7 @@ class TaskLevelController(LeafSystem):
         level = snapshot.hierarchy.levels[self._level]
         f = level.Lambda @ (self.command(snapshot) - snapshot.bias[self._level])
         if self._compensate and r is not None:
-            f -= level.Lambda @ (level.Jbar @ (snapshot.hierarchy.M_inv @ r))
+            f -= level.Lambda @ (level.Jbar_Minv @ r)
         return level.Jbar.T @ f
 
     def _calc_torque(self, context: Context, output) -> None:
@@ -321,9 +396,7 @@ class NullSpaceImpedance(LeafSystem):
         self.stiffness = K
         self.damping = float(damping)
         self._full = bool(full_joint_space)
-        self._hierarchy_input = self.DeclareAbstractInputPort(
-            "hierarchy", AbstractValue.Make(None)
-        )
+        self._hierarchy_input = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self.DeclareVectorOutputPort(
             "generalized_force_commanded",
             n,
@@ -353,23 +426,23 @@ class GravityCoriolisCompensation(LeafSystem):
 
         name: GravityCoriolisCompensation
         input_ports:
-        - hierarchy
+        - arm_dynamics
         output_ports:
         - generalized_force_commanded
     """
 
     def __init__(self, *, num_velocities: int):
         super().__init__()
-        self._hierarchy_input = self.DeclareAbstractInputPort(
-            "hierarchy", AbstractValue.Make(None)
+        self._dynamics_input = self.DeclareAbstractInputPort(
+            "arm_dynamics", AbstractValue.Make(None)
         )
         self.DeclareVectorOutputPort(
             "generalized_force_commanded",
             num_velocities,
             self._calc_torque,
-            prerequisites_of_calc={self.input_port_ticket(self._hierarchy_input.get_index())},
+            prerequisites_of_calc={self.input_port_ticket(self._dynamics_input.get_index())},
         )
 
     def _calc_torque(self, context: Context, output) -> None:
-        dyn = self._hierarchy_input.Eval(context).dynamics
+        dyn = self._dynamics_input.Eval(context)
         output.SetFromVector(dyn.Cv - dyn.tau_g)

@@ -1,7 +1,7 @@
 """The generalized-momentum observer of eq 21, discretised for a 1 kHz sampled controller."""
 
 import numpy as np
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError
@@ -19,6 +19,9 @@ class MomentumObserver(LeafSystem):
     τ is the actuation the plant actually applied (after effort clamping), read from its
     `net_actuation` port — not the command.
 
+    It reads the robot's dynamics at the estimated state (q, q̇, M, C q̇, τ_g, Ṁ) from an
+    `ArmDynamicsSystem`, which computes them once per tick for every reader.
+
     Timing (measured on drake 1.51.1): the discrete plant steps before the other systems'
     periodic updates of the same tick, so the update at tick k sees x(k+1) and, on
     `actuation_measured`, τ(k) — the torque applied over the step k → k+1 just taken. The update
@@ -30,8 +33,8 @@ class MomentumObserver(LeafSystem):
 
     - ``"trapezoidal"`` (the paper's Appendix A, eq A.3): the actuation is held over the step, so
       its integral is h τ(k−1) exactly; Cᵀq̇ + τ_g − J_fᵀ f_f and r by the trapezoidal rule. The
-      implicit r(k) solves to r(k) = 2 K (…)/(2 + K h), the form of eq A.3. Cᵀq̇ = Ṁq̇ − C q̇, with
-      Ṁ q̇ by a central difference of M along q̇ (Drake gives C q̇ but not C).
+      implicit r(k) solves to r(k) = 2 K (…)/(2 + K h), the form of eq A.3. Cᵀq̇ = Ṁq̇ − C q̇
+      (Drake gives C q̇ but not C; Ṁ comes with the dynamics, by a central difference of M).
     - ``"momentum_balance"``: the balance of Drake's own discrete step,
       p(k) − p(k−1) = h (τ + τ_g − C q̇)(k−1) + (M(k) − M(k−1)) q̇(k), which is exact for the
       simulated plant (its M(k)−M(k−1) term is the step's ∫Ṁq̇), and forward Euler for r. It
@@ -43,14 +46,14 @@ class MomentumObserver(LeafSystem):
 
         name: MomentumObserver
         input_ports:
-        - state_estimated
+        - arm_dynamics
         - actuation_measured
         - contact_generalized_force_measured (optional; zero when unconnected)
         output_ports:
         - external_generalized_force_estimated
 
     Args:
-        plant: the finalized MultibodyPlant of the robot (a robot-only plant, or the scene plant).
+        num_velocities: nv of the robot.
         gain: K_obs [1/s], a positive scalar (the same gain on every joint) or nv values.
         time_step: the controller period h [s].
         discretisation: one of DISCRETISATIONS.
@@ -59,13 +62,13 @@ class MomentumObserver(LeafSystem):
     def __init__(
         self,
         *,
-        plant: MultibodyPlant,
+        num_velocities: int,
         gain,
         time_step: float,
         discretisation: str = "trapezoidal",
     ):
         super().__init__()
-        n = plant.num_velocities()
+        n = int(num_velocities)
         K = np.atleast_1d(np.asarray(gain, dtype=float))
         if K.size == 1:
             K = np.full(n, float(K[0]))
@@ -81,9 +84,6 @@ class MomentumObserver(LeafSystem):
             raise ConfigError(
                 "observer.discretisation", discretisation, f"one of {DISCRETISATIONS}"
             )
-        self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
-        self._scratch = plant.CreateDefaultContext()
         self._n = n
         self._K = K
         self._h = float(time_step)
@@ -91,8 +91,8 @@ class MomentumObserver(LeafSystem):
         self.gain = K
         self.discretisation = discretisation
 
-        self._state_input = self.DeclareVectorInputPort(
-            "state_estimated", plant.num_positions() + n
+        self._dynamics_input = self.DeclareAbstractInputPort(
+            "arm_dynamics", AbstractValue.Make(None)
         )
         self._actuation_input = self.DeclareVectorInputPort("actuation_measured", n)
         self._contact_input = self.DeclareVectorInputPort("contact_generalized_force_measured", n)
@@ -121,28 +121,17 @@ class MomentumObserver(LeafSystem):
             memory[e:].reshape(n, n),
         )
 
-    def _dynamics(self, x: np.ndarray):
-        """p, β and M at state x, with β the discretisation's state-dependent integrand."""
-        plant, ctx, n = self._plant, self._plant_context, self._n
-        plant.SetPositionsAndVelocities(ctx, x)
-        q, v = x[: plant.num_positions()], x[plant.num_positions() :]
-        M = plant.CalcMassMatrix(ctx)
-        Cv = plant.CalcBiasTerm(ctx)
-        tau_g = plant.CalcGravityGeneralizedForces(ctx)
+    def _terms(self, dynamics):
+        """p, β and M of one tick, with β the discretisation's state-dependent integrand."""
+        M, v = dynamics.M, dynamics.v
         if self._trapezoidal:
-            # Cᵀq̇ = Ṁq̇ − Cq̇; Ṁ q̇ by a central difference of M along q̇ (revolute joints: q̇ = v).
-            speed = np.max(np.abs(v)) if n else 0.0
-            Mdot_v = np.zeros(n)
-            if speed > 1e-12:
-                eps = 1e-6 / speed
-                plant.SetPositions(self._scratch, q + eps * v)
-                M_plus = plant.CalcMassMatrix(self._scratch)
-                plant.SetPositions(self._scratch, q - eps * v)
-                M_minus = plant.CalcMassMatrix(self._scratch)
-                Mdot_v = (M_plus - M_minus) @ v / (2 * eps)
-            beta = Mdot_v - Cv + tau_g
+            if dynamics.M_dot is None:
+                raise ConfigError(
+                    "arm_dynamics.M_dot", None, "Ṁ for the trapezoidal observer (with_M_dot=True)"
+                )
+            beta = dynamics.M_dot @ v - dynamics.Cv + dynamics.tau_g  # Cᵀq̇ − g
         else:
-            beta = tau_g - Cv
+            beta = dynamics.tau_g - dynamics.Cv
         return M @ v, beta, M
 
     def _contact(self, context: Context) -> np.ndarray:
@@ -151,16 +140,17 @@ class MomentumObserver(LeafSystem):
         return np.zeros(self._n)
 
     def _initial_memory(self, context: Context) -> np.ndarray:
-        p, beta, M = self._dynamics(self._state_input.Eval(context))
+        p, beta, M = self._terms(self._dynamics_input.Eval(context))
         beta = beta - self._contact(context)
         zeros = np.zeros(self._n)
         return np.concatenate([[1.0], p, zeros, zeros, beta, M.reshape(-1)])
 
-    def step(self, memory: np.ndarray, x: np.ndarray, tau: np.ndarray, contact: np.ndarray):
-        """The memory after one step, from the memory before it, the state x(k+1) reached, the
-        actuation τ(k) applied over the step and the measured contact generalized force."""
+    def step(self, memory: np.ndarray, dynamics, tau: np.ndarray, contact: np.ndarray):
+        """The memory after one step, from the memory before it, the dynamics at the state x(k+1)
+        reached, the actuation τ(k) applied over the step and the measured contact generalized
+        force."""
         _, p0, I_prev, r_prev, beta_prev, M_prev = self._split(memory)
-        p, beta, M = self._dynamics(x)
+        p, beta, M = self._terms(dynamics)
         beta = beta - contact
         h, K = self._h, self._K
         if self._trapezoidal:
@@ -168,8 +158,7 @@ class MomentumObserver(LeafSystem):
             r = 2.0 * K * (p - p0 - known) / (2.0 + K * h)
             I = known + 0.5 * h * r
         else:
-            v = x[self._plant.num_positions() :]
-            I = I_prev + h * tau + h * beta_prev + (M - M_prev) @ v + h * r_prev
+            I = I_prev + h * tau + h * beta_prev + (M - M_prev) @ dynamics.v + h * r_prev
             r = K * (p - p0 - I)
         return np.concatenate([[1.0], p0, I, r, beta, M.reshape(-1)])
 
@@ -181,9 +170,11 @@ class MomentumObserver(LeafSystem):
         if memory[0] < 0.5:  # a context that skipped the initialization event
             discrete_state.set_value(self._memory, self._initial_memory(context))
             return
-        x = self._state_input.Eval(context)
+        dynamics = self._dynamics_input.Eval(context)
         tau = self._actuation_input.Eval(context)
-        discrete_state.set_value(self._memory, self.step(memory, x, tau, self._contact(context)))
+        discrete_state.set_value(
+            self._memory, self.step(memory, dynamics, tau, self._contact(context))
+        )
 
     def _calc_residual(self, context: Context, output) -> None:
         _, _, c, d, _, _ = self._layout

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError
@@ -47,9 +47,9 @@ def validate_push(plant: MultibodyPlant, push: Push, field: str) -> None:
     """Raise a ConfigError naming `field` if `push` is not a valid push on `plant`."""
     if not plant.HasBodyNamed(push.body):
         bodies = sorted(
-            plant.get_body(i).name()
+            plant.get_body(BodyIndex(i)).name()
             for i in range(plant.num_bodies())
-            if plant.get_body(i).name() != "world"
+            if plant.get_body(BodyIndex(i)).name() != "world"
         )
         raise ConfigError(f"{field}.body", push.body, f"a body of the plant, one of {bodies}")
     for key in ("point", "force"):
@@ -62,7 +62,9 @@ def validate_push(plant: MultibodyPlant, push: Push, field: str) -> None:
         raise ConfigError(f"{field}.end", push.end, f"a time > start = {push.start} [s]")
     if not (np.isfinite(push.ramp) and 0 < push.ramp <= 0.5 * (push.end - push.start)):
         raise ConfigError(
-            f"{field}.ramp", push.ramp, f"0 < ramp <= (end - start)/2 = {0.5 * (push.end - push.start)}"
+            f"{field}.ramp",
+            push.ramp,
+            f"0 < ramp <= (end - start)/2 = {0.5 * (push.end - push.start)}",
         )
 
 
