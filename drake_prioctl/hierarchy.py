@@ -475,6 +475,7 @@ def prioritize(
     damping: float = 0.0,
     rank_tol: float = 1e-10,
     reselect_condition: float = 1e3,
+    nullspace_dot: bool = True,
 ) -> Hierarchy:
     """The prioritized hierarchy of eqs 6-15 for task levels J_1 .. J_{l-1} plus the null space.
 
@@ -500,6 +501,9 @@ def prioritize(
             the larger null space, which may jump from call to call: prefer "ott" there.
         rank_tol: level i is rank-deficient when σ_min(J̄_i M⁻¹ J̄_iᵀ) / σ_max(J_i M⁻¹ J_iᵀ)
             is below this (for level 1: the inverse condition number of J_1 M⁻¹ J_1ᵀ).
+        nullspace_dot: with derivatives, also compute J̄̇_l of the null-space level; a
+            controller that needs only the task-level biases (eq 26 needs none) saves the
+            derivative of Z_{l-1} with False, and then ``levels[-1].Jbar_dot`` is None.
         reselect_condition: re-choose a given Ott split when its A1 has condition number
             ‖A1‖_F ‖A1⁻¹‖_F above this (the new split is kept only if it is better
             conditioned). Z then jumps to another basis of the same null space: the null-space
@@ -597,10 +601,13 @@ def prioritize(
             float(damping),
             rank_tol,
             reselect_condition,
+            nullspace_dot,
         )
 
 
-def _hierarchy(M, Js, Md, Jds, splits, method, damping, rank_tol, reselect_condition):
+def _hierarchy(
+    M, Js, Md, Jds, splits, method, damping, rank_tol, reselect_condition, nullspace_dot=True
+):
     """The computation of :func:`prioritize` on validated inputs (under ``_ERRSTATE``)."""
     n_levels = len(Js)
     with_dots = Md is not None
@@ -634,14 +641,15 @@ def _hierarchy(M, Js, Md, Jds, splits, method, damping, rank_tol, reselect_condi
         if not math.isfinite(W_inv.trace()):
             raise HierarchyError(f"{what}: Z_{i} M Z_{i}ᵀ {W.shape} is singular (is M SPD?)")
         S = _dot(W_inv, ZM)  # (r, n)  (Z M Zᵀ)⁻¹ Z M
-        if with_dots:
+        if with_dots and (i < n_levels or nullspace_dot):
             dZ = _basis_dot(b, A, dA, method)  # (r, n)
             dZM = _dot(dZ, M) + _dot(Z, Md)  # (r, n)
             dW = _dot(dZM, Z.T) + _dot(ZM, dZ.T)  # (r, r)
             dS = _dot(W_inv, dZM - _dot(dW, S))  # (r, n)
         if i == n_levels:
             # Null-space level l: J̄_l = S, J̄_l^# = Zᵀ, Λ̄_l = Z M Zᵀ, J̄_l M⁻¹ = W⁻¹ Z.
-            levels.append(Level(S, Z.T, W, dS if with_dots else None, _dot(W_inv, Z)))
+            null_dot = dS if with_dots and nullspace_dot else None
+            levels.append(Level(S, Z.T, W, null_dot, _dot(W_inv, Z)))
             break
         J = Js[i]
         K = _dot(J, Z.T)  # (n_i, r)

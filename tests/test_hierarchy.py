@@ -544,3 +544,19 @@ def test_hierarchy_error_is_a_value_error():
     """HierarchyError can be caught as ValueError."""
     with pytest.raises(ValueError):
         prioritize(np.eye(3), [np.ones((3, 3))])
+
+
+def test_nullspace_dot_can_be_skipped():
+    """nullspace_dot=False leaves every task-level J̄̇_i as it was and skips only J̄̇_l."""
+    rng = np.random.default_rng(11)
+    A = rng.standard_normal((7, 7))
+    M = A @ A.T + 7 * np.eye(7)
+    Js = [rng.standard_normal((3, 7)), rng.standard_normal((2, 7))]
+    M_dot = rng.standard_normal((7, 7))
+    M_dot = M_dot + M_dot.T
+    Jds = [rng.standard_normal(J.shape) for J in Js]
+    full = prioritize(M, Js, M_dot=M_dot, jacobian_dots=Jds)
+    lean = prioritize(M, Js, M_dot=M_dot, jacobian_dots=Jds, nullspace_dot=False)
+    assert lean.levels[-1].Jbar_dot is None
+    for a, b in zip(full.levels[:-1], lean.levels[:-1], strict=True):
+        np.testing.assert_array_equal(a.Jbar_dot, b.Jbar_dot)

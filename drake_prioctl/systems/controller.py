@@ -253,6 +253,7 @@ class TaskHierarchy(LeafSystem):
             columns=self._columns,
             method=self._method,
             damping=self._damping,
+            nullspace_dot=False,
         )
         bias = [np.concatenate([k.bias for k in kinematics[0]])]
         for level in hierarchy.levels[1:-1]:
