@@ -25,12 +25,23 @@ def _summary(metrics: dict) -> str:
         f"  {'task':<14}{'level':>6}{'peak':>12}{'peak in pushes':>16}{'rms':>12}",
     ]
     for t in metrics["tasks"]:
-        scale, unit = (1e3, "mm") if t["units"] == "m" else (180 / np.pi, "deg")
+        scale, unit = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}[t["units"]]
         lines.append(
             f"  {t['name']:<14}{t['level']:>6}{t['peak_error'] * scale:>9.3f} {unit:<3}"
             f"{t['peak_error_during_pushes'] * scale:>12.3f} {unit:<3}"
             f"{t['rms_error'] * scale:>8.3f} {unit}"
         )
+    for t in metrics["tasks"]:
+        if t["kind"] == "force":
+            first, settle = t["time_to_first_contact_s"], t["force_settling_time_s"]
+            lines.append(
+                f"  {t['name']}: first contact at "
+                + (f"{first:.2f} s" if first is not None else "never")
+                + ", settled to 0.1 N "
+                + (f"{settle:.2f} s after" if settle is not None else "not before the pushes")
+            )
+        if t["kind"] == "orientation":
+            lines.append(f"  {t['name']}: min eta {t['min_eta']:.5f}")
     o, ns, a = metrics["observer_estimate"], metrics["nullspace"], metrics["priority_audit"]
     lines.append(
         f"  observer estimate error: peak {o['peak_error']:.3f} Nm, rms {o['rms_error']:.3f} Nm "

@@ -52,6 +52,9 @@ class _Recorder:
         self.levels = [sys[k] for k in sorted(sys) if k.startswith("level_")]
         self.audit_every = audit_every
         self.rows = {"t": [], "q": [], "v": [], "r": [], "tau_true": [], "tau": []}
+        self.sensor = sys.get("ft_sensor")
+        if self.sensor is not None:
+            self.rows["force"] = []
         self.errors = [[] for _ in self.levels]
         self.tick_s: list[float] = []
         self.eq13 = 0.0
@@ -80,6 +83,11 @@ class _Recorder:
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x))):
             self.diverged = f"non-finite torque or state at t = {t:.3f} s"
             return EventStatus.Failed(self.diagram, self.diverged)
+        if self.sensor is not None:
+            ctx = self.sensor.GetMyContextFromRoot(root_context)
+            self.rows["force"].append(
+                np.copy(self.sensor.GetOutputPort("force_measured").Eval(ctx))
+            )
         n = len(x) // 2
         for key, value in (
             ("t", t),
@@ -113,6 +121,51 @@ def _push_mask(built: BuiltScenario, t: np.ndarray) -> np.ndarray:
     return np.array([any(p.scale(ti) > 0 for p in pushes) for ti in t], dtype=bool)
 
 
+def pushes_start(built: BuiltScenario) -> float:
+    """When the first push starts (the end of the run when there is none) [s]."""
+    pushes = built.systems["pushes"].pushes
+    return min((p.start for p in pushes), default=built.scenario.duration)
+
+
+def _task_metrics(
+    task, level: int, e: np.ndarray, t: np.ndarray, during: np.ndarray, first_push: float
+) -> dict:
+    """Per-task metrics: error norms, plus contact timing for force and η for orientation."""
+    norm = np.linalg.norm(e, axis=1)
+    units = task.units
+    out = {"name": task.name, "level": level, "kind": task.kind, "units": units}
+    if task.kind == "orientation":
+        sin_half = np.clip(norm, 0.0, 1.0)  # |ε| = sin(θ/2), η = cos(θ/2) ≥ 0
+        norm = 2.0 * np.arcsin(sin_half)
+        out["min_eta"] = float(np.sqrt(1.0 - sin_half**2).min())
+        out["peak_angle_deg"] = float(np.degrees(norm.max()))
+        out["peak_angle_during_pushes_deg"] = (
+            float(np.degrees(norm[during].max())) if during.any() else 0.0
+        )
+    out["peak_error"] = float(norm.max())
+    out["peak_error_during_pushes"] = float(norm[during].max()) if during.any() else 0.0
+    out["rms_error"] = float(np.sqrt(np.mean(norm**2)))
+    if task.kind == "force":
+        f_d = np.linalg.norm(task.target[task.rows])
+        measured = np.linalg.norm(task.target[task.rows] - e, axis=1)  # |f_f| on the axes
+        touching = (measured > task.contact_threshold) & (t > 0.0)
+        first = float(t[np.argmax(touching)]) if touching.any() else None
+        out["time_to_first_contact_s"] = first
+        settle = None
+        if first is not None:
+            window = (t >= first) & (t < first_push)
+            outside = window & (norm > 0.1)
+            if window.any() and not (norm[window][-1:] > 0.1).any():
+                last = float(t[outside].max()) if outside.any() else first
+                settle = last - first
+        out["force_settling_time_s"] = settle  # to within 0.1 N, before the first push
+        out["rms_error_during_pushes"] = (
+            float(np.sqrt(np.mean(norm[during] ** 2))) if during.any() else 0.0
+        )
+        out["force_desired"] = float(f_d)
+    return out
+
+
 def compute_metrics(
     built: BuiltScenario,
     log: dict[str, np.ndarray],
@@ -142,20 +195,7 @@ def compute_metrics(
         for task in level.tasks:
             e = err[:, start : start + task.dim]
             start += task.dim
-            norm = np.linalg.norm(e, axis=1)
-            if task.kind == "orientation":
-                norm = 2.0 * np.arcsin(np.clip(norm, 0.0, 1.0))  # angle from |ε| = sin(θ/2)
-            metrics["tasks"].append(
-                {
-                    "name": task.name,
-                    "level": k + 1,
-                    "kind": task.kind,
-                    "units": "rad" if task.kind == "orientation" else "m",
-                    "peak_error": float(norm.max()),
-                    "peak_error_during_pushes": float(norm[during].max()) if during.any() else 0.0,
-                    "rms_error": float(np.sqrt(np.mean(norm**2))),
-                }
-            )
+            metrics["tasks"].append(_task_metrics(task, k + 1, e, t, during, pushes_start(built)))
     est = np.linalg.norm(log["r"] - log["tau_true"], axis=1)
     metrics["observer_estimate"] = {
         "units": "Nm",

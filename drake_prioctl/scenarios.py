@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.math import RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder
@@ -19,7 +19,13 @@ from pydrake.systems.primitives import Adder
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import prioritize
 from drake_prioctl.models import ROBOTS, get_robot
-from drake_prioctl.scene import BoxConfig, add_scene
+from drake_prioctl.scene import (
+    SENSOR_JOINT,
+    TOOL_TIP_FRAME,
+    BoxConfig,
+    ToolConfig,
+    add_scene,
+)
 from drake_prioctl.systems.controller import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
@@ -29,10 +35,11 @@ from drake_prioctl.systems.controller import (
 )
 from drake_prioctl.systems.observer import DISCRETISATIONS, MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
-from drake_prioctl.tasks import OrientationTask, PositionTask
+from drake_prioctl.systems.sensor import ForceTorqueSensor
+from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-TASK_KINDS = ("position", "orientation")
+TASK_KINDS = ("position", "orientation", "force")
 
 
 @dataclasses.dataclass
@@ -47,8 +54,14 @@ class TaskConfig:
         axes: world axes of a position task, an ordered subset of "xyz".
         target: position: x_d in world [m]; orientation: roll, pitch, yaw in world [rad].
             Empty: hold the value at the initial configuration.
-        kp: stiffness [1/s^2], one value or one per axis.
+        kp: stiffness [1/s^2], one value or one per axis; force: K_fp [m/s^2/N].
         kd: damping [1/s], one value or one per axis.
+        ki: force only: K_fi [m/s^2/(N s)].
+        integral_limit: force only: bound on |K_fi ∫f̃| [m/s^2] (anti-windup).
+        contact_threshold: force only: |f_f| above which the tool is in contact [N].
+
+    A force task (eq 23) presses the tool tip: frame "tool_tip", `target` = f_d, the force the
+    tool exerts on the environment in world [N] (pressing down is f_z < 0); it needs `tool`.
     """
 
     name: str = ""
@@ -59,6 +72,24 @@ class TaskConfig:
     target: list[float] = dataclasses.field(default_factory=list)
     kp: list[float] = dataclasses.field(default_factory=lambda: [400.0])
     kd: list[float] = dataclasses.field(default_factory=lambda: [40.0])
+    ki: list[float] = dataclasses.field(default_factory=lambda: [1.0])
+    integral_limit: float = 2.0
+    contact_threshold: float = 0.2
+
+
+@dataclasses.dataclass
+class SensorConfig:
+    """The tool's force/torque sensor.
+
+    Args:
+        noise_std: force noise [N] (off by default).
+        cutoff_hz: first-order low-pass cutoff [Hz]; 0 for no filter (default).
+        seed: noise seed.
+    """
+
+    noise_std: float = 0.0
+    cutoff_hz: float = 0.0
+    seed: int = 0
 
 
 @dataclasses.dataclass
@@ -135,6 +166,9 @@ class Scenario:
         duration: simulated time [s].
         time_step: plant and controller period [s].
         levels: task levels, highest priority first; the null space is the last level.
+        environment: boxes welded to the world (a table; a compliant panel for force control).
+        tool: the tool with its force/torque sensor (needed by force tasks).
+        sensor: noise and filtering of the sensor.
     """
 
     name: str = ""
@@ -149,6 +183,8 @@ class Scenario:
     hierarchy: HierarchyConfig = dataclasses.field(default_factory=HierarchyConfig)
     pushes: list[PushConfig] = dataclasses.field(default_factory=list)
     environment: list[BoxConfig] = dataclasses.field(default_factory=list)
+    tool: ToolConfig = dataclasses.field(default_factory=ToolConfig)
+    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -223,7 +259,21 @@ def resolved(scenario: Scenario) -> Scenario:
                 raise ConfigError(f"{field}.frame", task.frame, "a frame name")
             if not task.name:
                 task.name = f"{task.kind}_{task.frame}"
-            dim += len(task.axes) if task.kind == "position" else 3
+            dim += 3 if task.kind == "orientation" else len(task.axes)
+            if task.kind == "force":
+                if not s.tool.enabled:
+                    raise ConfigError(
+                        f"{field}.kind",
+                        "force",
+                        "a force/torque sensor: set tool.enabled: true (the tool carries it)",
+                    )
+                if task.frame != TOOL_TIP_FRAME:
+                    raise ConfigError(
+                        f"{field}.frame", task.frame, f'"{TOOL_TIP_FRAME}", where f_f is measured'
+                    )
+                if len(task.target) != 3:
+                    raise ConfigError(f"{field}.target", task.target, "f_d: 3 numbers [N]")
+        _check_axis_conflicts(level, f"levels[{i}]")
         dims.append(dim)
     if sum(dims) >= n:
         raise ConfigError(
@@ -242,6 +292,25 @@ def resolved(scenario: Scenario) -> Scenario:
     return s
 
 
+def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
+    """A world axis of one point may be under force or position control in a level, not both."""
+    seen: dict[tuple, tuple[str, int]] = {}
+    for j, task in enumerate(level.tasks):
+        if task.kind == "orientation":
+            continue
+        for axis in task.axes:
+            key = (task.frame, tuple(np.round(task.point, 9)), axis)
+            if key in seen and seen[key][0] != task.kind:
+                other_kind, other = seen[key]
+                raise ConfigError(
+                    f"{field}.tasks[{j}].axes",
+                    task.axes,
+                    f"axes not already under {other_kind} control of the same point in "
+                    f"{field}.tasks[{other}] (axis {axis!r})",
+                )
+            seen.setdefault(key, (task.kind, j))
+
+
 def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
     """The task objects of every level, targets filled in from the initial configuration."""
     context = plant.CreateDefaultContext()
@@ -254,7 +323,19 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
             common = dict(
                 plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
             )
-            if cfg.kind == "position":
+            if cfg.kind == "force":
+                tasks.append(
+                    ForceTask(
+                        axes=cfg.axes,
+                        point=cfg.point,
+                        target=_finite(f"{field}.target", cfg.target, 3),
+                        ki=cfg.ki,
+                        integral_limit=cfg.integral_limit,
+                        contact_threshold=cfg.contact_threshold,
+                        **common,
+                    )
+                )
+            elif cfg.kind == "position":
                 probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
                 if cfg.target:
                     target = _finite(f"{field}.target", cfg.target, 3)
@@ -332,7 +413,11 @@ def add_controller(
         level = builder.AddNamedSystem(
             f"level_{i + 1}",
             TaskLevelController(
-                level=i, tasks=tasks, num_velocities=n, compensate=s.observer.compensate
+                level=i,
+                tasks=tasks,
+                num_velocities=n,
+                compensate=s.observer.compensate,
+                time_step=s.time_step,
             ),
         )
         builder.Connect(
@@ -365,11 +450,45 @@ def add_controller(
     for reader in (hierarchy, observer, compensation):
         builder.Connect(dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics"))
     builder.Connect(plant.get_state_output_port(), dynamics.GetInputPort("state_estimated"))
+    force_levels = [systems[f"level_{i + 1}"] for i, t in enumerate(levels) if _has_force(t)]
+    if plant.HasJointNamed(SENSOR_JOINT):
+        sensor = builder.AddNamedSystem(
+            "ft_sensor",
+            ForceTorqueSensor(
+                plant=plant,
+                joint=SENSOR_JOINT,
+                tip_frame=TOOL_TIP_FRAME,
+                time_step=s.time_step,
+                noise_std=s.sensor.noise_std,
+                cutoff_hz=s.sensor.cutoff_hz,
+                seed=s.sensor.seed,
+            ),
+        )
+        systems["ft_sensor"] = sensor
+        builder.Connect(plant.get_state_output_port(), sensor.GetInputPort("state"))
+        builder.Connect(
+            plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces")
+        )
+        # The intentional contact is measured and excluded from the residual (eq 21).
+        builder.Connect(
+            sensor.GetOutputPort("contact_generalized_force_measured"),
+            observer.GetInputPort("contact_generalized_force_measured"),
+        )
+        for level in force_levels:
+            builder.Connect(
+                sensor.GetOutputPort("force_measured"), level.GetInputPort("force_measured")
+            )
+    elif force_levels:
+        raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
     builder.Connect(
         plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
     )
     builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
     return systems
+
+
+def _has_force(tasks) -> bool:
+    return any(t.kind == "force" for t in tasks)
 
 
 @dataclasses.dataclass
@@ -387,7 +506,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     s = resolved(scenario)
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_scene(
-        builder, robot=s.robot, time_step=s.time_step, environment=s.environment
+        builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
     )
     systems = add_controller(builder, plant, s)
     pushes = builder.AddNamedSystem(
@@ -412,7 +531,78 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
         AddDefaultVisualization(builder, meshcat)
     diagram = builder.Build()
     diagram.set_name(s.name or "scenario")
-    return BuiltScenario(s, diagram, plant, systems)
+    built = BuiltScenario(s, diagram, plant, systems)
+    check_initial_contact(built)
+    check_force_directions(built)
+    return built
+
+
+def check_initial_contact(built: BuiltScenario) -> None:
+    """Raise a ConfigError if an environment body intersects the robot or tool at q_initial."""
+    s = built.scenario
+    if not s.environment:
+        return
+    plant, scene_graph = built.plant, built.systems["scene_graph"]
+    context = built.diagram.CreateDefaultContext()
+    plant.SetPositions(plant.GetMyMutableContextFromRoot(context), s.q_initial)
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    env = {box.name: i for i, box in enumerate(s.environment)}
+    for pair in query.ComputePointPairPenetration():
+        names = [
+            plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name() for g in (pair.id_A, pair.id_B)
+        ]
+        inside = [n for n in names if n in env]
+        if len(inside) == 1 and pair.depth > 1e-4:
+            other = names[1 - names.index(inside[0])]
+            i = env[inside[0]]
+            raise ConfigError(
+                f"environment[{i}]",
+                inside[0],
+                f"a body clear of the robot at q_initial (it overlaps {other} by "
+                f"{pair.depth * 1e3:.1f} mm)",
+            )
+
+
+def check_force_directions(built: BuiltScenario) -> None:
+    """Raise a ConfigError if a force target points away from the surface it should press.
+
+    The surface is the environment box nearest to the contact point at q_initial; pressing means
+    the tool's force on it points from the tip into the box (f_d · d > 0, d toward the box).
+    """
+    s = built.scenario
+    plant = built.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, s.q_initial)
+    for k in range(len(s.levels)):
+        for j, task in enumerate(built.systems[f"level_{k + 1}"].tasks):
+            if task.kind != "force":
+                continue
+            p = task.frame.CalcPoseInWorld(context) @ task.point
+            best = None
+            for box in s.environment:
+                X = RigidTransform(RollPitchYaw(box.rpy), np.asarray(box.position, dtype=float))
+                local = X.inverse() @ p
+                half = 0.5 * np.asarray(box.size)
+                closest = X @ np.clip(local, -half, half)
+                d = closest - p
+                if best is None or np.linalg.norm(d) < np.linalg.norm(best[1]):
+                    best = (box.name, d)
+            field = f"levels[{k}].tasks[{j}].target"
+            if best is None:
+                raise ConfigError(field, list(task.target), "a surface to press: add a panel")
+            name, d = best
+            f_d = np.zeros(3)
+            f_d[task.rows] = task.target[task.rows]
+            if np.linalg.norm(d) > 1e-9 and f_d @ d <= 0:
+                direction = d / np.linalg.norm(d)
+                raise ConfigError(
+                    field,
+                    list(task.target),
+                    f"a force pointing into {name!r} (from the tip toward it: "
+                    f"{np.round(direction, 3).tolist()}); the target is the force the tool "
+                    "exerts on the environment",
+                )
 
 
 __all__ = [

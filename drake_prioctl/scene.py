@@ -8,8 +8,11 @@ from pydrake.geometry import (
     AddContactMaterial,
     AddRigidHydroelasticProperties,
     Box,
+    CollisionFilterDeclaration,
+    Cylinder,
     ProximityProperties,
     SceneGraph,
+    Sphere,
 )
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import (
@@ -18,11 +21,17 @@ from pydrake.multibody.plant import (
     MultibodyPlant,
     MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import ModelInstanceIndex, SpatialInertia, UnitInertia
+from pydrake.multibody.tree import (
+    FixedOffsetFrame,
+    ModelInstanceIndex,
+    SpatialInertia,
+    UnitInertia,
+    WeldJoint,
+)
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.models import add_robot
+from drake_prioctl.models import add_robot, get_robot
 
 
 @dataclasses.dataclass
@@ -92,17 +101,106 @@ def add_box(plant: MultibodyPlant, box: BoxConfig) -> None:
     )
 
 
+@dataclasses.dataclass
+class ToolConfig:
+    """A tool on the flange: a shaft ending in a spherical tip, welded to the flange through a
+    6-axis force/torque sensor (the weld joint "ft_sensor", read from the plant's reaction forces;
+    the paper used an ATI Mini-45).
+
+    The tip sphere is rigid-hydroelastic: the soft side of a foam-panel contact is the panel.
+
+    Args:
+        enabled: mount the tool.
+        length: flange to tip-sphere centre, along the flange z axis [m].
+        tip_radius: radius of the spherical tip [m].
+        mass: sensor + shaft + tip [kg] (its weight is removed from the sensor reading).
+        resolution_hint: hydroelastic mesh resolution of the tip sphere [m]; the contact cost
+            grows with the number of surface polygons it yields (see DRAKE_NOTES).
+        friction: Coulomb friction of the tip.
+    """
+
+    enabled: bool = False
+    length: float = 0.10
+    tip_radius: float = 0.01
+    mass: float = 0.25
+    resolution_hint: float = 0.01
+    friction: float = 0.3
+
+
+TOOL_BODY = "tool"
+TOOL_TIP_FRAME = "tool_tip"
+SENSOR_JOINT = "ft_sensor"
+
+
+def validate_tool(tool: ToolConfig) -> None:
+    """Raise a ConfigError naming the field if `tool` is not valid."""
+    for key in ("length", "tip_radius", "mass", "resolution_hint"):
+        value = getattr(tool, key)
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"tool.{key}", value, "a positive number")
+    if tool.tip_radius >= tool.length:
+        raise ConfigError("tool.tip_radius", tool.tip_radius, f"< tool.length = {tool.length}")
+    if not (np.isfinite(tool.friction) and tool.friction >= 0):
+        raise ConfigError("tool.friction", tool.friction, "a number >= 0")
+
+
+def add_tool(plant: MultibodyPlant, flange, tool: ToolConfig) -> None:
+    """Weld the tool to `flange` by the joint SENSOR_JOINT; add the frame TOOL_TIP_FRAME at the
+    tip-sphere centre."""
+    instance = plant.AddModelInstance(TOOL_BODY)
+    com = np.array([0.0, 0.0, 0.5 * tool.length])
+    inertia = UnitInertia.SolidCylinder(0.015, tool.length, [0.0, 0.0, 1.0])
+    body = plant.AddRigidBody(
+        TOOL_BODY, instance, SpatialInertia(tool.mass, com, inertia.ShiftFromCenterOfMass(-com))
+    )
+    plant.AddJoint(WeldJoint(SENSOR_JOINT, flange, body.body_frame(), RigidTransform()))
+    tip = np.array([0.0, 0.0, tool.length])
+    plant.AddFrame(FixedOffsetFrame(TOOL_TIP_FRAME, body.body_frame(), RigidTransform(tip)))
+    shaft_length = tool.length - tool.tip_radius
+    shaft_pose = RigidTransform([0.0, 0.0, 0.5 * shaft_length])
+    plant.RegisterVisualGeometry(
+        body, shaft_pose, Cylinder(0.012, shaft_length), "tool_shaft", [0.7, 0.7, 0.75, 1.0]
+    )
+    plant.RegisterVisualGeometry(
+        body, RigidTransform(tip), Sphere(tool.tip_radius), "tool_tip_visual", [0.9, 0.3, 0.1, 1.0]
+    )
+    props = ProximityProperties()
+    AddContactMaterial(
+        dissipation=5.0,
+        point_stiffness=1e5,
+        friction=CoulombFriction(tool.friction, tool.friction),
+        properties=props,
+    )
+    props.AddProperty("material", "relaxation_time", 0.01)
+    AddRigidHydroelasticProperties(tool.resolution_hint, props)
+    plant.RegisterCollisionGeometry(
+        body, RigidTransform(tip), Sphere(tool.tip_radius), "tool_tip_collision", props
+    )
+
+
+def _exclude_robot_tool_collisions(plant: MultibodyPlant, scene_graph: SceneGraph, robot) -> None:
+    """The tool never collides with its own robot (it is welded to link 7 and passes the wrist)."""
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot)]
+    bodies += [plant.GetBodyByName(TOOL_BODY)]
+    geometries = plant.CollectRegisteredGeometries(bodies)
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(geometries)
+    )
+
+
 def add_scene(
     builder: DiagramBuilder,
     *,
     robot: str,
     time_step: float = 1e-3,
     environment: list[BoxConfig] | None = None,
+    tool: ToolConfig | None = None,
 ) -> tuple[MultibodyPlant, SceneGraph, ModelInstanceIndex]:
     """A finalized plant (SAP, `hydroelastic_with_fallback`) holding the robot welded to the world
-    at the origin and the environment boxes.
+    at the origin, an optional tool on its flange and the environment boxes.
 
-    Every environment body is welded, so the plant's positions and velocities are the robot's.
+    Every environment body and the tool are welded, so the plant's positions and velocities are
+    the robot's.
     """
     if not (np.isfinite(time_step) and 0 < time_step <= 0.01):
         raise ConfigError("time_step", time_step, "a period in (0, 0.01] s")
@@ -115,8 +213,17 @@ def add_scene(
         builder,
     )
     instance = add_robot(plant, robot)
+    if tool is not None and tool.enabled:
+        validate_tool(tool)
+        add_tool(plant, plant.GetFrameByName(get_robot(robot).flange_frame, instance), tool)
+    names = set()
     for i, box in enumerate(environment or []):
         validate_box(box, f"environment[{i}]")
+        if box.name in names or box.name in (TOOL_BODY,):
+            raise ConfigError(f"environment[{i}].name", box.name, "a name not used before")
+        names.add(box.name)
         add_box(plant, box)
     plant.Finalize()
+    if tool is not None and tool.enabled:
+        _exclude_robot_tool_collisions(plant, scene_graph, instance)
     return plant, scene_graph, instance

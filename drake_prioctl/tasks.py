@@ -255,3 +255,107 @@ class OrientationTask:
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
         """ẍ_co of eq 25 without the observer term, (3,)."""
         return self.kp * self.error(kin) - self.kd * xdot_bar
+
+
+class ForceTask:
+    """Press point P of `frame` with force `target` along the selected world axes (eq 23).
+
+    ẍ_cf = K_fp f̃ + K_fi ∫f̃ − K_fd ẋ̄_f with f̃ = f_d − f_f, f_f the measured force the tool
+    exerts on the environment (PAPER_NOTES: pressing down on a panel is f_z < 0). The integral is
+    the level controller's state; the observer term is the level's, and the level adds the
+    measured J̄_fᵀ f_f to the torque (eq 19).
+
+    Before contact f_f = 0, so f̃ = f_d and the tip accelerates toward the surface until the
+    damping holds it at the approach speed |K_fp f_d| / K_fd. Anti-windup: the integral runs only
+    in contact (|f_f| above `contact_threshold` along the axes) and its contribution K_fi ∫f̃ is
+    clamped to ±`integral_limit`, so it neither winds up during the approach nor after a lift-off.
+
+    Args:
+        plant: finalized MultibodyPlant holding `frame`.
+        name: label used in logs and metrics.
+        frame: frame carrying the contact point, normally "tool_tip".
+        point: P in `frame` [m].
+        axes: world axes under force control, an ordered subset of "xyz".
+        target: f_d in world [N] (3 values; only `axes` are used).
+        kp: K_fp per axis [m/s^2/N].
+        ki: K_fi per axis [m/s^2/(N s)].
+        kd: K_fd per axis [1/s].
+        integral_limit: bound on |K_fi ∫f̃| per axis [m/s^2].
+        contact_threshold: |f_f| above which the tool is in contact [N].
+        field: where the task came from, used to name the bad field in errors (default `name`).
+    """
+
+    kind = "force"
+    units = "N"
+
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        name: str,
+        frame: str,
+        point=(0.0, 0.0, 0.0),
+        axes: str = "z",
+        target=(0.0, 0.0, -5.0),
+        kp=0.2,
+        ki=1.0,
+        kd=30.0,
+        integral_limit: float = 2.0,
+        contact_threshold: float = 0.2,
+        field: str | None = None,
+    ):
+        f = field or name
+        self._position = PositionTask(
+            plant=plant, name=name, frame=frame, point=point, axes=axes, field=f
+        )
+        self.name = name
+        self.frame = self._position.frame
+        self.point = self._position.point
+        self.axes = axes
+        self.rows = self._position.rows
+        self.dim = self._position.dim
+        self.target = _vector(f"{f}.target", target, 3)
+        self.kp = _positive_gains(f"{f}.kp", kp, self.dim)
+        self.ki = np.atleast_1d(np.asarray(ki, dtype=float))
+        if self.ki.size == 1:
+            self.ki = np.full(self.dim, float(self.ki[0]))
+        if self.ki.shape != (self.dim,) or not np.all(np.isfinite(self.ki)) or np.any(self.ki < 0):
+            raise ConfigError(f"{f}.ki", ki, f"a number >= 0 or {self.dim} of them")
+        self.kd = _positive_gains(f"{f}.kd", kd, self.dim)
+        if not (np.isfinite(integral_limit) and integral_limit >= 0):
+            raise ConfigError(f"{f}.integral_limit", integral_limit, "a number >= 0 [m/s^2]")
+        if not (np.isfinite(contact_threshold) and contact_threshold > 0):
+            raise ConfigError(f"{f}.contact_threshold", contact_threshold, "a positive force [N]")
+        self.integral_limit = float(integral_limit)
+        self.contact_threshold = float(contact_threshold)
+
+    def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
+        """J_f, (k, nv): rows of the translational Jacobian of P in world."""
+        return self._position.jacobian(plant, context)
+
+    def kinematics(self, plant: MultibodyPlant, context: Context) -> TaskKinematics:
+        return self._position.kinematics(plant, context)
+
+    def measured(self, force_W: np.ndarray) -> np.ndarray:
+        """f_f on the controlled axes, (k,)."""
+        return np.asarray(force_W)[self.rows]
+
+    def force_error(self, force_W: np.ndarray) -> np.ndarray:
+        """f̃ = f_d − f_f on the controlled axes [N], (k,)."""
+        return self.target[self.rows] - self.measured(force_W)
+
+    def in_contact(self, force_W: np.ndarray) -> bool:
+        return bool(np.linalg.norm(self.measured(force_W)) > self.contact_threshold)
+
+    def integrate(self, integral: np.ndarray, force_W: np.ndarray, h: float) -> np.ndarray:
+        """∫f̃ after one step of h, with the anti-windup rules above."""
+        if not self.in_contact(force_W):
+            return integral
+        new = integral + h * self.force_error(force_W)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = np.where(self.ki > 0, self.integral_limit / self.ki, 0.0)
+        return np.clip(new, -bound, bound)
+
+    def command(self, kin: TaskKinematics, xdot_bar: np.ndarray, force_W, integral) -> np.ndarray:
+        """ẍ_cf of eq 23 without the observer term, (k,)."""
+        return self.kp * self.force_error(force_W) + self.ki * integral - self.kd * xdot_bar

@@ -266,12 +266,18 @@ class TaskHierarchy(LeafSystem):
 
 
 class TaskLevelController(LeafSystem):
-    """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r] (eqs 19, 23–25).
+    """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r + f_f,i] (eqs 19, 23–25).
 
-    ẍ_c,i stacks the command of each task of the level (eq 24 position, eq 25 orientation).
-    With `compensate`, the observer term −Λ̄_i⁻¹ J̄_i^#ᵀ r of eqs 23–25 is added; since
-    J̄_i^#ᵀ = Λ̄_i J̄_i M⁻¹ the torque term is −J̄_iᵀ Λ̄_i J̄_i M⁻¹ r. Without it the level runs the
-    same gains and ignores r (the paper's comparison, Figs 7–8).
+    ẍ_c,i stacks the command of each task of the level (eq 23 force, eq 24 position, eq 25
+    orientation). With `compensate`, the observer term −Λ̄_i⁻¹ J̄_i^#ᵀ r of eqs 23–25 is added;
+    since J̄_i^#ᵀ = Λ̄_i J̄_i M⁻¹ the torque term is −J̄_iᵀ Λ̄_i J̄_i M⁻¹ r. Without it the level
+    runs the same gains and ignores r (the paper's comparison, Figs 7–8).
+
+    A level with force tasks (hybrid force/position in one level, Case I) also reads the measured
+    tool force: f_f,i holds it on the force rows (the J̄_fᵀ f_f of eq 19, which cancels the
+    contact's reaction in the level's dynamics) and zero elsewhere, and the integral ∫f̃ of eq 23
+    is its discrete state, advanced by the periodic update — which sees the force of the step just
+    taken, the one the controller uses at the next tick.
 
     .. pydrake_system::
 
@@ -279,6 +285,7 @@ class TaskLevelController(LeafSystem):
         input_ports:
         - hierarchy
         - external_generalized_force_estimated
+        - force_measured (levels with a force task only)
         output_ports:
         - generalized_force_commanded
         - task_error
@@ -288,22 +295,46 @@ class TaskLevelController(LeafSystem):
         tasks: the level's tasks, in the order TaskHierarchy stacks them.
         num_velocities: nv of the robot.
         compensate: add the observer term.
+        time_step: the controller period [s], for the force integral.
     """
 
-    def __init__(self, *, level: int, tasks, num_velocities: int, compensate: bool = True):
+    def __init__(
+        self,
+        *,
+        level: int,
+        tasks,
+        num_velocities: int,
+        compensate: bool = True,
+        time_step: float = 1e-3,
+    ):
         super().__init__()
         self._level = int(level)
         self._tasks = tuple(tasks)
-        self._split = np.cumsum([t.dim for t in self._tasks])[:-1]
+        dims = [t.dim for t in self._tasks]
+        self._split = np.cumsum(dims)[:-1]
+        self._slices = [slice(a - d, a) for a, d in zip(np.cumsum(dims), dims, strict=True)]
         self._compensate = bool(compensate)
+        self._h = float(time_step)
         self.compensate = self._compensate
         self.tasks = self._tasks
+        self._force_tasks = [i for i, t in enumerate(self._tasks) if t.kind == "force"]
         self._hierarchy_input = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._residual_input = self.DeclareVectorInputPort(
             "external_generalized_force_estimated", num_velocities
         )
         hierarchy_ticket = self.input_port_ticket(self._hierarchy_input.get_index())
         torque_prerequisites = {hierarchy_ticket}
+        error_prerequisites = {hierarchy_ticket}
+        self._force_input = None
+        self._integral = None
+        if self._force_tasks:
+            self._force_input = self.DeclareVectorInputPort("force_measured", 3)
+            force_ticket = self.input_port_ticket(self._force_input.get_index())
+            size = sum(self._tasks[i].dim for i in self._force_tasks)
+            self._integral = self.DeclareDiscreteState(size)
+            self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+            torque_prerequisites |= {force_ticket, self.discrete_state_ticket(self._integral)}
+            error_prerequisites.add(force_ticket)
         if self._compensate:
             torque_prerequisites.add(self.input_port_ticket(self._residual_input.get_index()))
         self.DeclareVectorOutputPort(
@@ -314,43 +345,87 @@ class TaskLevelController(LeafSystem):
         )
         self.DeclareVectorOutputPort(
             "task_error",
-            int(sum(t.dim for t in self._tasks)),
+            int(sum(dims)),
             self._calc_error,
-            prerequisites_of_calc={hierarchy_ticket},
+            prerequisites_of_calc=error_prerequisites,
         )
 
-    def command(self, snapshot: HierarchySnapshot) -> np.ndarray:
-        """ẍ_c,i of the level without the observer term, (n_i,)."""
+    def _integrals(self, integral: np.ndarray | None) -> dict[int, np.ndarray]:
+        """The force integral of each force task, by task index."""
+        out, start = {}, 0
+        for i in self._force_tasks:
+            d = self._tasks[i].dim
+            out[i] = integral[start : start + d] if integral is not None else np.zeros(d)
+            start += d
+        return out
+
+    def command(
+        self,
+        snapshot: HierarchySnapshot,
+        force: np.ndarray | None = None,
+        integral: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """ẍ_c,i of the level without the observer term, (n_i,).
+
+        `force` (3,) is the measured f_f and `integral` the stacked force integrals, both needed
+        only when the level has force tasks.
+        """
         kinematics = snapshot.kinematics[self._level]
         xdot_bar = np.split(snapshot.xdot_bar[self._level], self._split)
-        return np.concatenate(
-            [
-                task.command(kin, xd)
-                for task, kin, xd in zip(self._tasks, kinematics, xdot_bar, strict=True)
-            ]
-        )
+        integrals = self._integrals(integral)
+        out = []
+        for i, (task, kin, xd) in enumerate(zip(self._tasks, kinematics, xdot_bar, strict=True)):
+            if task.kind == "force":
+                out.append(task.command(kin, xd, force, integrals[i]))
+            else:
+                out.append(task.command(kin, xd))
+        return np.concatenate(out)
 
-    def torque(self, snapshot: HierarchySnapshot, r: np.ndarray | None) -> np.ndarray:
+    def torque(
+        self,
+        snapshot: HierarchySnapshot,
+        r: np.ndarray | None,
+        force: np.ndarray | None = None,
+        integral: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The level's joint-torque contribution, (nv,)."""
         level = snapshot.hierarchy.levels[self._level]
-        f = level.Lambda @ (self.command(snapshot) - snapshot.bias[self._level])
+        f = level.Lambda @ (self.command(snapshot, force, integral) - snapshot.bias[self._level])
         if self._compensate and r is not None:
             f -= level.Lambda @ (level.Jbar_Minv @ r)
+        for i in self._force_tasks:
+            f[self._slices[i]] += self._tasks[i].measured(force)
         return level.Jbar.T @ f
+
+    def _force(self, context: Context):
+        if self._force_input is None:
+            return None, None
+        integral = context.get_discrete_state(self._integral).get_value()
+        return self._force_input.Eval(context), integral
 
     def _calc_torque(self, context: Context, output) -> None:
         snapshot = self._hierarchy_input.Eval(context)
         r = self._residual_input.Eval(context) if self._compensate else None
-        output.SetFromVector(self.torque(snapshot, r))
+        output.SetFromVector(self.torque(snapshot, r, *self._force(context)))
 
     def _calc_error(self, context: Context, output) -> None:
         snapshot = self._hierarchy_input.Eval(context)
         kinematics = snapshot.kinematics[self._level]
+        force = self._force_input.Eval(context) if self._force_input is not None else None
         output.SetFromVector(
             np.concatenate(
-                [task.error(kin) for task, kin in zip(self._tasks, kinematics, strict=True)]
+                [
+                    task.force_error(force) if task.kind == "force" else task.error(kin)
+                    for task, kin in zip(self._tasks, kinematics, strict=True)
+                ]
             )
         )
+
+    def _update(self, context: Context, discrete_state) -> None:
+        force, integral = self._force(context)
+        integrals = self._integrals(integral)
+        new = [self._tasks[i].integrate(integrals[i], force, self._h) for i in self._force_tasks]
+        discrete_state.set_value(self._integral, np.concatenate(new))
 
 
 class NullSpaceImpedance(LeafSystem):

@@ -32,7 +32,8 @@ class MomentumObserver(LeafSystem):
     Two discretisations of the integral over [t_{k−1}, t_k]:
 
     - ``"trapezoidal"`` (the paper's Appendix A, eq A.3): the actuation is held over the step, so
-      its integral is h τ(k−1) exactly; Cᵀq̇ + τ_g − J_fᵀ f_f and r by the trapezoidal rule. The
+      its integral is h τ(k−1) exactly, and so is that of the measured J_fᵀ f_f of the step;
+      Cᵀq̇ + τ_g and r by the trapezoidal rule. The
       implicit r(k) solves to r(k) = 2 K (…)/(2 + K h), the form of eq A.3. Cᵀq̇ = Ṁq̇ − C q̇
       (Drake gives C q̇ but not C; Ṁ comes with the dynamics, by a central difference of M).
     - ``"momentum_balance"``: the balance of Drake's own discrete step,
@@ -141,7 +142,6 @@ class MomentumObserver(LeafSystem):
 
     def _initial_memory(self, context: Context) -> np.ndarray:
         p, beta, M = self._terms(self._dynamics_input.Eval(context))
-        beta = beta - self._contact(context)
         zeros = np.zeros(self._n)
         return np.concatenate([[1.0], p, zeros, zeros, beta, M.reshape(-1)])
 
@@ -151,8 +151,13 @@ class MomentumObserver(LeafSystem):
         force."""
         _, p0, I_prev, r_prev, beta_prev, M_prev = self._split(memory)
         p, beta, M = self._terms(dynamics)
-        beta = beta - contact
         h, K = self._h, self._K
+        # The actuation and the measured contact are held over the step: their integral is
+        # exactly h (τ − J_fᵀ f_f) of the step just taken. Only the state-dependent terms β use
+        # the trapezoid (or the balance). Averaging the contact like β — or taking it one step
+        # late — leaves h/2 (c(k+1) − c(k)) in r; with stiff stick friction c alternates each
+        # step, and the compensation fed that back as a period-2 force oscillation.
+        tau = tau - contact
         if self._trapezoidal:
             known = I_prev + h * tau + 0.5 * h * (beta_prev + beta) + 0.5 * h * r_prev
             r = 2.0 * K * (p - p0 - known) / (2.0 + K * h)
