@@ -25,7 +25,7 @@ bench: $(STAMP)
 	$(BIN)/drake-prioctl bench
 
 diagrams: $(STAMP)
-	$(BIN)/drake-prioctl diagram case3
+	$(BIN)/drake-prioctl diagram --all
 
 clean:
 	rm -rf $(VENV) out

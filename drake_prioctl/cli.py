@@ -120,16 +120,23 @@ def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
 
 
 def cmd_diagram(args) -> int:
-    for path in write_diagram(args.scenario, Path(args.out) if args.out else DIAGRAM_DIR):
-        print(f"wrote {path}")
+    from drake_prioctl.scenarios import scenario_names
+
+    if args.all == bool(args.scenario):
+        print("drake-prioctl: error: give a scenario or --all", file=sys.stderr)
+        return 2
+    for name in scenario_names() if args.all else [args.scenario]:
+        for path in write_diagram(name, Path(args.out) if args.out else DIAGRAM_DIR):
+            print(f"wrote {path}")
     if not shutil.which("dot"):
         print("graphviz `dot` not found: .svg skipped (apt-get install graphviz)")
     return 0
 
 
 def tick_benchmark(name: str = "case3", samples: int = 500, seed: int = 0) -> dict:
-    """Median and 90th-percentile time of one controller tick (all controller systems, including
-    the observer, evaluated once at a fresh state) over states near the scenario's q_initial."""
+    """Median and 90th-percentile time of one controller tick — every controller system evaluated
+    once at a fresh state, the observer's update and the sensor included — over states near the
+    scenario's q_initial."""
     from drake_prioctl.scenarios import build_scenario, load_scenario
 
     built = build_scenario(load_scenario(name))
@@ -147,7 +154,7 @@ def tick_benchmark(name: str = "case3", samples: int = 500, seed: int = 0) -> di
         built.plant.SetPositionsAndVelocities(plant_ctx, x)
         t0 = time.perf_counter()
         total.get_output_port().Eval(total_ctx)
-        obs.get_output_port().Eval(obs_ctx)
+        obs.EvalUniquePeriodicDiscreteUpdate(obs_ctx)
         times.append(time.perf_counter() - t0)
     times = np.asarray(times[10:]) * 1e6
     return {"median_us": float(np.median(times)), "p90_us": float(np.percentile(times, 90))}
@@ -155,29 +162,31 @@ def tick_benchmark(name: str = "case3", samples: int = 500, seed: int = 0) -> di
 
 def cmd_bench(args) -> int:
     from drake_prioctl.run import simulate
-    from drake_prioctl.scenarios import load_scenario
+    from drake_prioctl.scenarios import load_scenario, scenario_names
 
-    tick = tick_benchmark(args.scenario)
-    print(
-        f"controller tick ({args.scenario}, all controller systems): "
-        f"median {tick['median_us']:.0f} us, p90 {tick['p90_us']:.0f} us (target <= 150 us)"
-    )
-    metrics, _ = simulate(load_scenario(args.scenario), duration=args.duration)
-    result = {
-        "scenario": args.scenario,
-        "tick_median_us": tick["median_us"],
-        "tick_p90_us": tick["p90_us"],
-        "in_run_tick_median_us": metrics["controller_tick_us_median"],
-        "real_time_factor": metrics["real_time_factor"],
-        "simulated_s": metrics["duration_s"],
-        "wall_s": metrics["wall_s"],
-    }
-    print(
-        f"{args.scenario}: real-time factor {metrics['real_time_factor']:.2f} "
-        f"({metrics['duration_s']:.1f} s in {metrics['wall_s']:.1f} s; target >= 2), "
-        f"in-run tick median {metrics['controller_tick_us_median']:.0f} us"
-    )
-    print(json.dumps(result))
+    names = args.scenario or scenario_names()
+    results = []
+    for name in names:
+        tick = tick_benchmark(name)
+        metrics, _ = simulate(load_scenario(name), duration=args.duration)
+        result = {
+            "scenario": name,
+            "tick_median_us": round(tick["median_us"], 1),
+            "tick_p90_us": round(tick["p90_us"], 1),
+            "in_run_tick_median_us": round(metrics["controller_tick_us_median"], 1),
+            "real_time_factor": round(metrics["real_time_factor"], 3),
+            "simulated_s": metrics["duration_s"],
+            "wall_s": round(metrics["wall_s"], 2),
+        }
+        results.append(result)
+        print(
+            f"{name}: controller tick median {tick['median_us']:.0f} us (p90 "
+            f"{tick['p90_us']:.0f}, in run {metrics['controller_tick_us_median']:.0f}), "
+            f"real-time factor {metrics['real_time_factor']:.2f} "
+            f"({metrics['duration_s']:.1f} s in {metrics['wall_s']:.1f} s)"
+        )
+    print("targets: tick <= 150 us; real-time factor >= 2 (case3), >= 1 (case1, contact)")
+    print(json.dumps(results))
     return 0
 
 
@@ -194,11 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--duration", type=float, help="override the simulated time [s]")
     run.set_defaults(func=cmd_run)
     diagram = sub.add_parser("diagram", help="write diagrams/<scenario>.dot (and .svg)")
-    diagram.add_argument("scenario")
+    diagram.add_argument("scenario", nargs="?")
+    diagram.add_argument("--all", action="store_true", help="every shipped scenario")
     diagram.add_argument("--out", help="folder (default diagrams/)")
     diagram.set_defaults(func=cmd_diagram)
     bench = sub.add_parser("bench", help="print the controller tick and the real-time factor")
-    bench.add_argument("scenario", nargs="?", default="case3")
+    bench.add_argument("scenario", nargs="*", help="scenarios (default: every shipped one)")
     bench.add_argument("--duration", type=float, help="override the simulated time [s]")
     bench.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)

@@ -12,7 +12,6 @@ Conventions: every task quantity is expressed in the world frame W; x̃ = x_d �
 import dataclasses
 
 import numpy as np
-from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import Context
@@ -27,12 +26,17 @@ class TaskKinematics:
     """What a task reads of the robot at one tick.
 
     Args:
-        X_WF: pose of the task frame's point (position tasks) or frame (orientation tasks).
+        p_WP: position of the task point in world (for orientation tasks, the frame origin).
+        R_WF: orientation of the task frame in world, a 3×3 matrix.
         J: task Jacobian J_i, (k, nv).
         bias: J̇_i q̇, (k,).
+
+    Plain arrays rather than a RigidTransform: this is built several times per tick, and the
+    pydrake transform-times-point wrapper costs ~10 µs a call.
     """
 
-    X_WF: RigidTransform
+    p_WP: np.ndarray  # (3,)
+    R_WF: np.ndarray  # (3, 3)
     J: np.ndarray  # (k, nv)
     bias: np.ndarray  # (k,)
 
@@ -134,15 +138,16 @@ class PositionTask:
 
     def kinematics(self, plant: MultibodyPlant, context: Context) -> TaskKinematics:
         X_WF = self.frame.CalcPoseInWorld(context)
-        X_WP = RigidTransform(X_WF.rotation(), X_WF @ self.point)
+        R_WF = X_WF.rotation().matrix()
+        p_WP = R_WF @ self.point + X_WF.translation()
         a = plant.CalcBiasTranslationalAcceleration(
             context, JacobianWrtVariable.kV, self.frame, self.point, self._world, self._world
         )
-        return TaskKinematics(X_WP, self.jacobian(plant, context), a.reshape(-1)[self.rows])
+        return TaskKinematics(p_WP, R_WF, self.jacobian(plant, context), a.reshape(-1)[self.rows])
 
     def error(self, kin: TaskKinematics) -> np.ndarray:
         """x̃ = x_d − x on the controlled axes, [m], (k,)."""
-        return (self.target - kin.X_WF.translation())[self.rows]
+        return (self.target - kin.p_WP)[self.rows]
 
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
         """ẍ_c of eq 24 without the observer term, (k,)."""
@@ -242,11 +247,16 @@ class OrientationTask:
             context, JacobianWrtVariable.kV, self.frame, self._origin, self._world, self._world
         )
         X_WF = self.frame.CalcPoseInWorld(context)
-        return TaskKinematics(X_WF, self.jacobian(plant, context), a.rotational())
+        return TaskKinematics(
+            X_WF.translation(),
+            X_WF.rotation().matrix(),
+            self.jacobian(plant, context),
+            a.rotational(),
+        )
 
     def quaternion(self, kin: TaskKinematics) -> tuple[float, np.ndarray]:
         """(η, ε_de) of the current error, see `quaternion_error`."""
-        return quaternion_error(self.target, kin.X_WF.rotation().matrix())
+        return quaternion_error(self.target, kin.R_WF)
 
     def error(self, kin: TaskKinematics) -> np.ndarray:
         """ε_de in world, (3,) — ≈ half the rotation angle times its axis."""
@@ -328,6 +338,10 @@ class ForceTask:
             raise ConfigError(f"{f}.contact_threshold", contact_threshold, "a positive force [N]")
         self.integral_limit = float(integral_limit)
         self.contact_threshold = float(contact_threshold)
+        # |∫f̃| bound per axis so that |K_fi ∫f̃| ≤ integral_limit (no integral where K_fi = 0).
+        self._bound = np.array(
+            [self.integral_limit / k if k > 0 else 0.0 for k in self.ki], dtype=float
+        )
 
     def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
         """J_f, (k, nv): rows of the translational Jacobian of P in world."""
@@ -352,9 +366,7 @@ class ForceTask:
         if not self.in_contact(force_W):
             return integral
         new = integral + h * self.force_error(force_W)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            bound = np.where(self.ki > 0, self.integral_limit / self.ki, 0.0)
-        return np.clip(new, -bound, bound)
+        return np.minimum(np.maximum(new, -self._bound), self._bound)
 
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray, force_W, integral) -> np.ndarray:
         """ẍ_cf of eq 23 without the observer term, (k,)."""

@@ -1,6 +1,9 @@
 """The drake-prioctl command line."""
 
 import json
+from pathlib import Path
+
+import pytest
 
 from drake_prioctl.cli import main
 
@@ -56,10 +59,9 @@ def test_diagram_command(tmp_path):
         assert f"name={name}" in dot
 
 
-def test_committed_diagram_matches_code(tmp_path):
-    """diagrams/case3.dot is what the code generates."""
-    from pathlib import Path
-
-    assert main(["diagram", "case3", "--out", str(tmp_path)]) == 0
-    committed = Path(__file__).resolve().parent.parent / "diagrams" / "case3.dot"
-    assert committed.read_text() == (tmp_path / "case3.dot").read_text()
+@pytest.mark.parametrize("name", ["case1", "case2", "case3"])
+def test_committed_diagram_matches_code(tmp_path, name):
+    """diagrams/<case>.dot is what the code generates (regenerate with `make diagrams`)."""
+    assert main(["diagram", name, "--out", str(tmp_path)]) == 0
+    committed = Path(__file__).resolve().parent.parent / "diagrams" / f"{name}.dot"
+    assert committed.read_text() == (tmp_path / f"{name}.dot").read_text()

@@ -1,11 +1,19 @@
 """The tool's 6-axis force/torque sensor: the weld reaction force, the tool weight removed."""
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 
 from drake_prioctl.errors import ConfigError
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors (np.cross costs ~50 µs a call on this machine)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 class ForceTorqueSensor(LeafSystem):
@@ -95,10 +103,26 @@ class ForceTorqueSensor(LeafSystem):
         else:
             self._filtered = None
             prerequisites = inputs
-        self.DeclareVectorOutputPort("wrench_measured", 6, self._calc_wrench, prerequisites)
-        self.DeclareVectorOutputPort("force_measured", 3, self._calc_force, prerequisites)
+        # One reading per tick, shared by the three outputs: [wrench (6), Jᵀ wrench (n)].
+        self._reading = self.DeclareCacheEntry(
+            description="sensor reading",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros(6 + n)), calc=self._calc_reading
+            ),
+            prerequisites_of_calc=prerequisites,
+        )
+        ticket = {self._reading.ticket()}
         self.DeclareVectorOutputPort(
-            "contact_generalized_force_measured", n, self._calc_generalized, prerequisites
+            "wrench_measured", 6, lambda c, o: o.SetFromVector(self._reading.Eval(c)[:6]), ticket
+        )
+        self.DeclareVectorOutputPort(
+            "force_measured", 3, lambda c, o: o.SetFromVector(self._reading.Eval(c)[3:6]), ticket
+        )
+        self.DeclareVectorOutputPort(
+            "contact_generalized_force_measured",
+            n,
+            lambda c, o: o.SetFromVector(self._reading.Eval(c)[6:]),
+            ticket,
         )
 
     def raw_wrench(self, context: Context) -> np.ndarray:
@@ -111,8 +135,8 @@ class ForceTorqueSensor(LeafSystem):
         p_W_com = R_WT @ self._com_T  # flange origin = tool origin → COM, in world
         p_W_tip = self._tip.CalcPoseInWorld(ctx).translation() - X_WT.translation()
         f = R_WT @ F.translational() + self._mg
-        tau_flange = R_WT @ F.rotational() + np.cross(p_W_com, self._mg)
-        tau_tip = tau_flange - np.cross(p_W_tip, f)
+        tau_flange = R_WT @ F.rotational() + _cross(p_W_com, self._mg)
+        tau_tip = tau_flange - _cross(p_W_tip, f)
         return np.concatenate([tau_tip, f])
 
     def _noisy(self, context: Context, wrench: np.ndarray) -> np.ndarray:
@@ -132,16 +156,10 @@ class ForceTorqueSensor(LeafSystem):
         sample = self._noisy(context, self.raw_wrench(context))
         discrete_state.set_value(self._filtered, previous + self._alpha * (sample - previous))
 
-    def _calc_wrench(self, context: Context, output) -> None:
-        output.SetFromVector(self.wrench(context))
-
-    def _calc_force(self, context: Context, output) -> None:
-        output.SetFromVector(self.wrench(context)[3:])
-
-    def _calc_generalized(self, context: Context, output) -> None:
+    def _calc_reading(self, context: Context, value: AbstractValue) -> None:
         w = self.wrench(context)
         self._plant.SetPositionsAndVelocities(self._ctx, self._state_input.Eval(context))
         J = self._plant.CalcJacobianSpatialVelocity(
             self._ctx, JacobianWrtVariable.kV, self._tip, np.zeros(3), self._world, self._world
         )
-        output.SetFromVector(J.T @ w)
+        value.set_value(np.concatenate([w, J.T @ w]))
