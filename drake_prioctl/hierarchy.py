@@ -476,6 +476,7 @@ def prioritize(
     rank_tol: float = 1e-10,
     reselect_condition: float = 1e3,
     nullspace_dot: bool = True,
+    check: bool = True,
 ) -> Hierarchy:
     """The prioritized hierarchy of eqs 6-15 for task levels J_1 .. J_{l-1} plus the null space.
 
@@ -501,6 +502,10 @@ def prioritize(
             the larger null space, which may jump from call to call: prefer "ott" there.
         rank_tol: level i is rank-deficient when σ_min(J̄_i M⁻¹ J̄_iᵀ) / σ_max(J_i M⁻¹ J_iᵀ)
             is below this (for level 1: the inverse condition number of J_1 M⁻¹ J_1ᵀ).
+        check: validate the arguments (shapes, finiteness, the split, dimensions). A caller that
+            validated its set-up once and passes arrays of the same shapes every tick (the
+            controller's TaskHierarchy) may pass False to save about half the time; singular
+            inverses and rank-deficient levels are still detected.
         nullspace_dot: with derivatives, also compute J̄̇_l of the null-space level; a
             controller that needs only the task-level biases (eq 26 needs none) saves the
             derivative of Z_{l-1} with False, and then ``levels[-1].Jbar_dot`` is None.
@@ -516,6 +521,20 @@ def prioritize(
         HierarchyError: naming the argument/level: non-finite input, wrong shapes, tasks using
             all n degrees of freedom, rank-deficient level (without damping).
     """
+    if not check:
+        with np.errstate(**_ERRSTATE):
+            return _hierarchy(
+                M,
+                jacobians,
+                M_dot,
+                jacobian_dots,
+                list(columns) if columns is not None else [None] * len(jacobians),
+                method,
+                float(damping),
+                rank_tol,
+                reselect_condition,
+                nullspace_dot,
+            )
     _check_method(method)
     M = _as_matrix(M, "M")
     n = M.shape[0]

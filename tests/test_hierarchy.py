@@ -560,3 +560,21 @@ def test_nullspace_dot_can_be_skipped():
     assert lean.levels[-1].Jbar_dot is None
     for a, b in zip(full.levels[:-1], lean.levels[:-1], strict=True):
         np.testing.assert_array_equal(a.Jbar_dot, b.Jbar_dot)
+
+
+def test_unchecked_fast_path_matches():
+    """check=False computes the same hierarchy as the validated call."""
+    rng = np.random.default_rng(12)
+    A = rng.standard_normal((7, 7))
+    M = A @ A.T + 7 * np.eye(7)
+    Js = [rng.standard_normal((3, 7)), rng.standard_normal((2, 7))]
+    M_dot = rng.standard_normal((7, 7))
+    Jds = [rng.standard_normal(J.shape) for J in Js]
+    checked = prioritize(M, Js, M_dot=M_dot + M_dot.T, jacobian_dots=Jds)
+    fast = prioritize(
+        M, Js, M_dot=M_dot + M_dot.T, jacobian_dots=Jds, columns=checked.columns, check=False
+    )
+    for a, b in zip(checked.levels, fast.levels, strict=True):
+        np.testing.assert_allclose(a.Jbar, b.Jbar, atol=1e-12)
+        np.testing.assert_allclose(a.Lambda, b.Lambda, atol=1e-10)
+        np.testing.assert_allclose(a.Jbar_dot, b.Jbar_dot, atol=1e-10)

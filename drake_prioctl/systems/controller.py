@@ -254,6 +254,7 @@ class TaskHierarchy(LeafSystem):
             method=self._method,
             damping=self._damping,
             nullspace_dot=False,
+            check=False,  # shapes fixed and validated at construction; inputs from the plant
         )
         bias = [np.concatenate([k.bias for k in kinematics[0]])]
         for level in hierarchy.levels[1:-1]:
