@@ -13,9 +13,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# Case I with and without the observer: figures, replay.html and a summary in out/case1/.
 demo: $(STAMP)
-	$(BIN)/drake-prioctl run case3 --out out/case3
-	$(BIN)/drake-prioctl run case3 --no-observer --out out/case3_no_observer
+	$(BIN)/drake-prioctl compare case1 --out out/case1
 
 test: $(STAMP)
 	$(BIN)/ruff check drake_prioctl tests

@@ -58,20 +58,109 @@ def _summary(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def cmd_run(args) -> int:
-    from drake_prioctl.run import simulate
-    from drake_prioctl.scenarios import load_scenario
+class Progress:
+    """A one-line progress bar on a terminal: simulated time, real-time factor, ETA."""
+
+    def __init__(self, stream=None, width: int = 30):
+        self.stream = stream or sys.stderr
+        self.width = width
+        self.enabled = self.stream.isatty()
+
+    def __call__(self, t: float, duration: float, wall: float) -> None:
+        if not self.enabled or duration <= 0 or wall < 2.0:  # quiet on short runs
+            return
+        done = min(t / duration, 1.0)
+        rtf = t / wall if wall > 0 else 0.0
+        eta = (duration - t) / rtf if rtf > 0 else float("inf")
+        bar = "#" * int(done * self.width) + "-" * (self.width - int(done * self.width))
+        self.stream.write(
+            f"\r[{bar}] {t:6.2f}/{duration:.2f} s  real-time factor {rtf:4.2f}  ETA {eta:5.1f} s"
+        )
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.stream.write("\r" + " " * (self.width + 60) + "\r")
+            self.stream.flush()
+
+
+def _scenario_from_args(args):
+    from drake_prioctl.overrides import apply_overrides, parse_assignment
+    from drake_prioctl.scenarios import for_robot, load_scenario
 
     scenario = load_scenario(args.scenario)
-    out = args.out or f"out/{scenario.name}{'_no_observer' if args.no_observer else ''}"
-    metrics, _ = simulate(
-        scenario,
-        out_dir=out,
-        compensate=False if args.no_observer else None,
-        duration=args.duration,
-    )
+    scenario = for_robot(scenario, getattr(args, "robot", None))
+    return apply_overrides(scenario, [parse_assignment(a) for a in getattr(args, "set", [])])
+
+
+def _run_one(scenario, out: str, compensate, args):
+    from drake_prioctl.run import simulate
+
+    progress = Progress()
+    try:
+        metrics, log = simulate(
+            scenario,
+            out_dir=out,
+            compensate=compensate,
+            duration=args.duration,
+            live=getattr(args, "meshcat", False),
+            progress=progress,
+        )
+    finally:
+        progress.close()
+    return metrics, log
+
+
+def cmd_run(args) -> int:
+    from drake_prioctl.run import prepare_output
+
+    scenario = _scenario_from_args(args)
+    robot = f"_{args.robot}" if args.robot else ""
+    out = args.out or f"out/{scenario.name}{robot}{'_no_observer' if args.no_observer else ''}"
+    prepare_output(out)
+    metrics, _ = _run_one(scenario, out, False if args.no_observer else None, args)
     print(_summary(metrics))
-    print(f"wrote {out}/metrics.json and {out}/log.npz")
+    print(
+        f"wrote {out}/: metrics.json, log.npz, tasks.png, torques.png, joints.png"
+        + (", force.png" if any(t["kind"] == "force" for t in metrics["tasks"]) else "")
+        + ", replay.html"
+    )
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from drake_prioctl.figures import comparison_table, plot_tasks
+    from drake_prioctl.run import prepare_output
+
+    scenario = _scenario_from_args(args)
+    out = Path(args.out or f"out/{scenario.name}_compare")
+    prepare_output(out / "observer")
+    prepare_output(out / "no_observer")
+    on, log_on = _run_one(scenario, str(out / "observer"), True, args)
+    off, log_off = _run_one(scenario, str(out / "no_observer"), False, args)
+    plot_tasks(on, log_on, out / "compare_tasks.png", other=(off, log_off))
+    table = comparison_table(on, off)
+    (out / "compare.json").write_text(json.dumps(table, indent=2) + "\n")
+    print(f"{scenario.name}: peak task error during the pushes, with and without the observer")
+    print(f"  {'task':<16}{'level':>6}{'with':>14}{'without':>14}{'ratio':>9}")
+    for row in table:
+        scale, unit = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}[row["units"]]
+        print(
+            f"  {row['task']:<16}{row['level']:>6}{row['peak_with_observer'] * scale:>10.3f} "
+            f"{unit:<3}{row['peak_without_observer'] * scale:>10.3f} {unit:<3}"
+            f"{row['ratio']:>8.1f}x"
+        )
+    print(f"wrote {out}/compare_tasks.png, {out}/compare.json and both runs' folders")
+    return 0
+
+
+def cmd_list(args) -> int:
+    from drake_prioctl.scenarios import load_scenario, scenario_names
+
+    for name in scenario_names():
+        s = load_scenario(name)
+        robots = ", ".join([s.robot, *sorted(s.robot_variants)])
+        print(f"{name:<8} {s.description}  [robots: {robots}]")
     return 0
 
 
@@ -196,12 +285,30 @@ def main(argv: list[str] | None = None) -> int:
         description="Prioritized, observer-compensated, null-space-compliant control on Drake.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="simulate a scenario and write metrics.json and log.npz")
-    run.add_argument("scenario", help="a shipped scenario (case3) or a scenario .yaml file")
+
+    def scenario_args(p):
+        p.add_argument("scenario", help="a shipped scenario (see `list`) or a scenario .yaml file")
+        p.add_argument("--out", help="output folder (default out/<scenario>...)")
+        p.add_argument("--duration", type=float, help="override the simulated time [s]")
+        p.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="PATH=VALUE",
+            help="override a field, e.g. observer.gain=50 or pushes[0].force=[0,30,0]",
+        )
+        p.add_argument("--robot", help="run on another robot the scenario maps (e.g. iiwa14)")
+        p.add_argument("--meshcat", action="store_true", help="show the run live in Meshcat")
+
+    run = sub.add_parser("run", help="simulate a scenario: metrics, log, figures, replay.html")
+    scenario_args(run)
     run.add_argument("--no-observer", action="store_true", help="switch the compensation off")
-    run.add_argument("--out", help="output folder (default out/<scenario>)")
-    run.add_argument("--duration", type=float, help="override the simulated time [s]")
     run.set_defaults(func=cmd_run)
+    compare = sub.add_parser("compare", help="run with and without the observer, on one figure")
+    scenario_args(compare)
+    compare.set_defaults(func=cmd_compare)
+    listing = sub.add_parser("list", help="the shipped scenarios")
+    listing.set_defaults(func=cmd_list)
     diagram = sub.add_parser("diagram", help="write diagrams/<scenario>.dot (and .svg)")
     diagram.add_argument("scenario", nargs="?")
     diagram.add_argument("--all", action="store_true", help="every shipped scenario")

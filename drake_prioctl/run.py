@@ -44,8 +44,13 @@ class _Recorder:
     logging adds almost nothing, and the time of the first evaluation is one controller tick.
     """
 
-    def __init__(self, built: BuiltScenario, audit_every: int = 10):
+    def __init__(
+        self, built: BuiltScenario, audit_every: int = 10, progress=None, duration: float = 0.0
+    ):
         self.built = built
+        self.progress = progress
+        self.duration = duration
+        self.wall0 = time.perf_counter()
         sys = built.systems
         self.diagram = built.diagram
         self.plant = built.plant
@@ -101,6 +106,8 @@ class _Recorder:
         for k, level in enumerate(self.levels):
             ctx = level.GetMyContextFromRoot(root_context)
             self.errors[k].append(np.copy(level.GetOutputPort("task_error").Eval(ctx)))
+        if self.progress is not None and self.count % 100 == 0:
+            self.progress(t, self.duration, time.perf_counter() - self.wall0)
         if self.count % self.audit_every == 0:
             h = sys["hierarchy"]
             snapshot = h.GetOutputPort("hierarchy").Eval(h.GetMyContextFromRoot(root_context))
@@ -133,7 +140,15 @@ def _task_metrics(
     """Per-task metrics: error norms, plus contact timing for force and η for orientation."""
     norm = np.linalg.norm(e, axis=1)
     units = task.units
-    out = {"name": task.name, "level": level, "kind": task.kind, "units": units}
+    axes = "xyz" if task.kind == "orientation" else task.axes
+    out = {
+        "name": task.name,
+        "level": level,
+        "kind": task.kind,
+        "units": units,
+        "axes": axes,
+        "dim": int(task.dim),
+    }
     if task.kind == "orientation":
         sin_half = np.clip(norm, 0.0, 1.0)  # |ε| = sin(θ/2), η = cos(θ/2) ≥ 0
         norm = 2.0 * np.arcsin(sin_half)
@@ -166,6 +181,18 @@ def _task_metrics(
     return out
 
 
+def push_intervals(built: BuiltScenario) -> list[dict]:
+    """The push intervals, overlapping pushes merged, labelled A, B, C, … as in the paper."""
+    spans = sorted((p.start, p.end) for p in built.systems["pushes"].pushes)
+    merged: list[list[float]] = []
+    for start, end in spans:
+        if merged and start <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], end)
+        else:
+            merged.append([start, end])
+    return [{"label": chr(ord("A") + i), "start": a, "end": b} for i, (a, b) in enumerate(merged)]
+
+
 def compute_metrics(
     built: BuiltScenario,
     log: dict[str, np.ndarray],
@@ -196,6 +223,14 @@ def compute_metrics(
             e = err[:, start : start + task.dim]
             start += task.dim
             metrics["tasks"].append(_task_metrics(task, k + 1, e, t, during, pushes_start(built)))
+    metrics["intervals"] = push_intervals(built)
+    firsts = [
+        t["time_to_first_contact_s"]
+        for t in metrics["tasks"]
+        if t["kind"] == "force" and t["time_to_first_contact_s"] is not None
+    ]
+    if firsts:  # interval "I" of Fig 5: the approach to the surface
+        metrics["intervals"].insert(0, {"label": "I", "start": 0.0, "end": min(firsts)})
     est = np.linalg.norm(log["r"] - log["tau_true"], axis=1)
     metrics["observer_estimate"] = {
         "units": "Nm",
@@ -253,10 +288,18 @@ def simulate(
     out_dir: str | Path | None = None,
     compensate: bool | None = None,
     duration: float | None = None,
+    figures: bool = True,
+    replay: bool = True,
+    live: bool = False,
+    progress=None,
 ) -> tuple[dict, dict[str, np.ndarray]]:
     """Run `scenario`; return (metrics, log) and write metrics.json and log.npz to `out_dir`.
 
-    `compensate` and `duration` override the scenario's observer.compensate and duration.
+    `compensate` and `duration` override the scenario's observer.compensate and duration. With
+    `out_dir` and `figures`, the paper-style PNGs of figures.py are written there too; with
+    `out_dir` and `replay`, the run is recorded in Meshcat and saved as replay.html. `live` runs
+    at real time in the Meshcat page (its URL is printed). `progress`, if given, is called with
+    (simulated time, duration, wall seconds) about ten times a simulated second.
     """
     s = copy.deepcopy(scenario)
     if compensate is not None:
@@ -265,14 +308,27 @@ def simulate(
         s.duration = float(duration)
     s = resolved(s)
     out = prepare_output(out_dir)
-    built = build_scenario(s)
+    meshcat = None
+    if (out is not None and replay) or live:
+        from drake_prioctl.visualization import shared_meshcat
+
+        meshcat = shared_meshcat()
+        meshcat.Delete()
+        meshcat.DeleteRecording()
+        if live:
+            print(f"Meshcat: {meshcat.web_url()}")
+    built = build_scenario(s, meshcat=meshcat)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
     plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
     built.plant.SetPositions(plant_ctx, s.q_initial)
     built.plant.SetVelocities(plant_ctx, np.zeros(built.plant.num_velocities()))
-    recorder = _Recorder(built)
+    recorder = _Recorder(built, progress=progress, duration=s.duration)
     simulator.set_monitor(recorder)
+    if live:
+        simulator.set_target_realtime_rate(1.0)
+    if meshcat is not None and out is not None and replay:
+        meshcat.StartRecording(frames_per_second=32.0)
     simulator.Initialize()
     wall0 = time.perf_counter()
     try:
@@ -282,9 +338,17 @@ def simulate(
             raise SimulationDiverged(recorder.diverged) from e
         raise
     wall = time.perf_counter() - wall0
+    if meshcat is not None and out is not None and replay:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        (out / "replay.html").write_text(meshcat.StaticHtml())
     log = recorder.arrays()
     metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
     if out is not None:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         np.savez_compressed(out / "log.npz", **log)
+        if figures:
+            from drake_prioctl.figures import write_figures
+
+            write_figures(metrics, log, out)
     return metrics, log

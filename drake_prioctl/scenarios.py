@@ -19,6 +19,7 @@ from pydrake.systems.primitives import Adder
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import prioritize
 from drake_prioctl.models import ROBOTS, get_robot
+from drake_prioctl.overrides import apply_overrides, parse_value
 from drake_prioctl.scene import (
     SENSOR_JOINT,
     TOOL_TIP_FRAME,
@@ -169,6 +170,9 @@ class Scenario:
         environment: boxes welded to the world (a table; a compliant panel for force control).
         tool: the tool with its force/torque sensor (needed by force tasks).
         sensor: noise and filtering of the sensor.
+        robot_variants: how this scenario maps to other robots, by robot name: field paths
+            (as for `--set`) with YAML values — frames, pushed bodies, targets, the panel. The
+            scenario says it; nothing is guessed. See `for_robot`.
     """
 
     name: str = ""
@@ -185,6 +189,7 @@ class Scenario:
     environment: list[BoxConfig] = dataclasses.field(default_factory=list)
     tool: ToolConfig = dataclasses.field(default_factory=ToolConfig)
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
+    robot_variants: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -218,6 +223,22 @@ def load_scenario(name_or_path: str) -> Scenario:
     if not scenario.name:
         scenario.name = path.stem
     return scenario
+
+
+def for_robot(scenario: Scenario, robot: str | None) -> Scenario:
+    """The scenario mapped to `robot` by its `robot_variants` (a copy; None: unchanged)."""
+    if robot is None or robot == scenario.robot:
+        return scenario
+    get_robot(robot)
+    if robot not in scenario.robot_variants:
+        mapped = [scenario.robot, *sorted(scenario.robot_variants)]
+        raise ConfigError(
+            "--robot", robot, f"a robot this scenario maps: one of {mapped} (robot_variants)"
+        )
+    assignments = [("robot", robot)] + [
+        (path, parse_value(text, path)) for path, text in scenario.robot_variants[robot].items()
+    ]
+    return apply_overrides(scenario, assignments)
 
 
 def _finite(field: str, value, k: int | None = None) -> np.ndarray:
@@ -502,7 +523,10 @@ class BuiltScenario:
 
 
 def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
-    """Scene, pushes and controller of `scenario` in one diagram; every error before simulating."""
+    """Scene, pushes and controller of `scenario` in one diagram; every error before simulating.
+
+    With `meshcat`, the diagram also draws the robot, the contact forces and the pushes there.
+    """
     s = resolved(scenario)
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_scene(
@@ -526,9 +550,9 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     systems["pushes"] = pushes
     systems["scene_graph"] = scene_graph
     if meshcat is not None:
-        from pydrake.visualization import AddDefaultVisualization
+        from drake_prioctl.visualization import add_visualization
 
-        AddDefaultVisualization(builder, meshcat)
+        systems.update(add_visualization(builder, {**systems, "plant": plant}, meshcat))
     diagram = builder.Build()
     diagram.set_name(s.name or "scenario")
     built = BuiltScenario(s, diagram, plant, systems)
@@ -618,6 +642,7 @@ __all__ = [
     "TaskConfig",
     "add_controller",
     "build_scenario",
+    "for_robot",
     "load_scenario",
     "resolved",
     "scenario_names",

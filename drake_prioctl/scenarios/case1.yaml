@@ -91,3 +91,19 @@ environment:
     resolution_hint: 0.05
     friction: 0.3
     relaxation_time: 0.01
+# The same case on the iiwa 14 (`--robot iiwa14`): at q_d its flange is at (0.5564, 0, 0.3977),
+# so the tip target and the panel move to +x (panel top again 3 cm below the tip); the pushed
+# bodies and points map to the iiwa's link frames.
+robot_variants:
+  iiwa14:
+    levels[0].tasks[1].target: "[0.5564, 0.0, 0.0]"
+    environment[0].position: "[0.3, 0.0, -0.025]"
+    environment[1].position: "[0.5564, 0.0, 0.2577]"
+    pushes[0].body: iiwa_link_3
+    pushes[0].point: "[0.0, 0.0, 0.12]"
+    pushes[1].body: iiwa_link_7
+    pushes[1].point: "[0.0, 0.0, 0.045]"
+    pushes[2].body: iiwa_link_5
+    pushes[2].point: "[0.0, 0.0, 0.1]"
+    pushes[3].body: iiwa_link_4
+    pushes[3].point: "[0.0, 0.1, 0.0]"

@@ -68,3 +68,16 @@ environment:
     size: [1.6, 1.2, 0.05]
     position: [-0.3, 0.0, -0.025]
     hydroelastic: rigid
+# The same case on the iiwa 14 (`--robot iiwa14`): frames flange and wrist exist on both robots;
+# the pushed bodies and points map to the iiwa's link frames.
+robot_variants:
+  iiwa14:
+    pushes[0].body: iiwa_link_3
+    pushes[0].point: "[0.0, 0.0, 0.12]"
+    pushes[1].body: iiwa_link_7
+    pushes[1].point: "[0.05, 0.0, 0.045]"
+    pushes[2].body: iiwa_link_6
+    pushes[2].point: "[0.0, 0.0, 0.0]"
+    pushes[3].body: iiwa_link_4
+    pushes[3].point: "[0.0, 0.1, 0.0]"
+    environment[0].position: "[0.3, 0.0, -0.025]"

@@ -61,3 +61,17 @@ environment:
     size: [1.6, 1.2, 0.05]
     position: [-0.3, 0.0, -0.025]
     hydroelastic: rigid
+# The same case on the iiwa 14 (`--robot iiwa14`): the tasks use the frames both models have
+# (flange, wrist); the pushed bodies and points map to the iiwa's link frames (its links 4 and 6
+# extend along their y axes, the others along z).
+robot_variants:
+  iiwa14:
+    pushes[0].body: iiwa_link_3
+    pushes[0].point: "[0.0, 0.0, 0.12]"
+    pushes[1].body: iiwa_link_7
+    pushes[1].point: "[0.0, 0.0, 0.045]"
+    pushes[2].body: iiwa_link_4
+    pushes[2].point: "[0.0, 0.1, 0.0]"
+    pushes[3].body: iiwa_link_6
+    pushes[3].point: "[0.0, 0.0, 0.0]"
+    environment[0].position: "[0.3, 0.0, -0.025]"
