@@ -315,6 +315,8 @@ def simulate(
         meshcat = shared_meshcat()
         meshcat.Delete()
         meshcat.DeleteRecording()
+        # A view of the whole arm and its work space, from the front right, a little above.
+        meshcat.SetCameraPose(camera_in_world=[0.75, -1.05, 0.75], target_in_world=[-0.1, 0.0, 0.4])
         if live:
             print(f"Meshcat: {meshcat.web_url()}")
     built = build_scenario(s, meshcat=meshcat)
