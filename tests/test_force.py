@@ -15,7 +15,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import PAPER_Q
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import PushConfig, build_scenario, load_scenario
+from drake_prioctl.scenarios import build_scenario, load_scenario
 from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, ToolConfig, add_scene
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import quaternion_error
@@ -153,28 +153,12 @@ def test_case1_without_observer_is_worse(case1_runs):
         )
 
 
-def test_observer_excludes_the_panel_force():
+def test_observer_excludes_the_panel_force(constant_push_run):
     """On the panel, under a constant push, r reaches the push's Σ Jᵀ F within 5 % after 5/K_obs
     — the intentional contact is excluded (eq 21)."""
-    s = load_scenario("case1")
-    K = s.observer.gain
-    s.pushes = [
-        PushConfig(
-            body="lwr_4_link",
-            point=[0, 0, 0.1],
-            force=[0.0, 15.0, 10.0],
-            start=2.0,
-            end=4.0,
-            ramp=0.01,
-        )
-    ]
-    _, log = simulate(s, duration=2.0 + 0.01 + 5.0 / K + 0.1)
-    t = log["t"]
-    after = t >= 2.0 + 0.01 + 5.0 / K
-    err = np.linalg.norm(log["r"][after] - log["tau_true"][after], axis=1)
-    size = np.linalg.norm(log["tau_true"][after], axis=1)
+    log, after, relative = constant_push_run(load_scenario("case1"), start=2.0, extra=0.1)
     assert np.abs(log["force"][after, 2]).min() > 4.0, "the tool should be pressing"
-    assert (err / size).max() < 0.05
+    assert relative.max() < 0.05
 
 
 def test_case2_orientation_holds():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import PushConfig, load_scenario
+from drake_prioctl.scenarios import load_scenario
 
 
 def _moving_case3(discretisation: str):
@@ -27,28 +27,12 @@ def test_observer_residual_without_push(discretisation):
 
 
 @pytest.mark.parametrize("discretisation", ["trapezoidal", "momentum_balance"])
-def test_observer_tracks_constant_push(discretisation):
+def test_observer_tracks_constant_push(discretisation, constant_push_run):
     """Under a constant push, r reaches the pushes' Σ Jᵀ F within 2 % after 5/K_obs (eq 22)."""
     s = load_scenario("case3")
     s.observer.discretisation = discretisation
-    K = s.observer.gain
-    s.pushes = [
-        PushConfig(
-            body="lwr_4_link",
-            point=[0, 0, 0.1],
-            force=[0.0, 15.0, 10.0],
-            start=0.2,
-            end=2.0,
-            ramp=0.01,
-        )
-    ]
-    _, log = simulate(s, duration=0.2 + 0.01 + 5.0 / K + 0.05)
-    t = log["t"]
-    after = t >= 0.2 + 0.01 + 5.0 / K
-    err = np.linalg.norm(log["r"][after] - log["tau_true"][after], axis=1)
-    size = np.linalg.norm(log["tau_true"][after], axis=1)
-    assert size.min() > 1.0
-    assert (err / size).max() < 0.02
+    _, _, relative = constant_push_run(s, start=0.2)
+    assert relative.max() < 0.02
 
 
 @pytest.fixture(scope="module")
