@@ -93,6 +93,10 @@ def _plot_task(ax, task, cols, what, t, err, style="-", label_suffix="") -> None
         eta = np.sqrt(np.clip(1.0 - np.sum(e**2, axis=1), 0.0, 1.0))
         ax.plot(t, eta, style, color="k", lw=1.0, label=f"η{label_suffix}")
         ax.set_ylabel("η [-]")
+        # Plain numbers from 0.999 (or lower) to 1: an offset axis is unreadable here.
+        low = min(0.999, float(eta.min()) - 1e-4, ax.get_ylim()[0])
+        ax.set_ylim(low, 1.0 + 0.05 * (1.0 - low))
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
     else:
         for j, axis in enumerate("xyz"):
             ax.plot(

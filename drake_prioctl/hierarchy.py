@@ -183,6 +183,25 @@ class Hierarchy:
         """
         return tuple(lv.Jbar_Minv @ r for lv in self.levels)
 
+    def mu_bar(self, Cv: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        """μ̄_i = J̄_i^#ᵀ C q̇ − Λ̄_i J̄̇_i q̇ for every level (eq 4 with J̄_i, J̄_i^#; eq 18).
+
+        ``Cv`` (n,) is C(q, q̇) q̇ and ``v`` (n,) is q̇; needs the derivatives (``Jbar_dot``). For
+        the null-space level J̄_l^# = Zᵀ gives μ̄_l v = Z C q̇ − Λ̄_l J̄̇_l q̇, the term eq 26
+        cancels. The torque law of eq 19 compensates C q̇ in full, so the controller itself
+        needs μ̄_i only through that reading; this is for analysis (eq 36) and for users who
+        write other laws.
+        """
+        out = []
+        for i, lv in enumerate(self.levels):
+            if lv.Jbar_dot is None:
+                raise HierarchyError(
+                    f"level {i + 1}: mu_bar needs Jbar_dot: call prioritize with M_dot and "
+                    "jacobian_dots (and nullspace_dot=True for the null-space level)"
+                )
+            out.append(lv.Jbar_pinv.T @ Cv - lv.Lambda @ (lv.Jbar_dot @ v))
+        return tuple(out)
+
 
 # ----------------------------------------------------------------------------------------------
 # Null-space bases

@@ -82,6 +82,10 @@ class TaskConfig:
 class SensorConfig:
     """The tool's force/torque sensor.
 
+    Keep each force task's contact_threshold above the noise (about 4 noise_std): the force
+    integral runs only in contact, and noise above the threshold would start it during the
+    approach.
+
     Args:
         noise_std: force noise [N] (off by default).
         cutoff_hz: first-order low-pass cutoff [Hz]; 0 for no filter (default).

@@ -130,8 +130,19 @@ def test_case1_force_settles_after_first_contact(case1_runs):
     first = force["time_to_first_contact_s"]
     settled = (t > first + 1.5) & (t < 2.5)
     np.testing.assert_allclose(log["force"][settled, 2], -5.0, atol=0.1)
-    approach = t < first
-    assert np.all(np.diff(log["q"][approach], axis=0).std() < 1.0)  # a calm approach
+    # A sane approach: the tip moves steadily down at no more than |f_d| K_fp / K_fd.
+    built = build_scenario(load_scenario("case1"))
+    ctx = built.plant.CreateDefaultContext()
+    tip = built.plant.GetFrameByName(TOOL_TIP_FRAME)
+    samples = np.flatnonzero(t < first - 0.05)[::20]
+    z = []
+    for k in samples:
+        built.plant.SetPositions(ctx, log["q"][k])
+        z.append(tip.CalcPoseInWorld(ctx).translation()[2])
+    speed = -np.diff(z) / np.diff(t[samples])
+    task = built.systems["level_1"].tasks[0]
+    limit = abs(task.target[2]) * task.kp[0] / task.kd[0]
+    assert speed.max() <= 1.05 * limit and speed[len(speed) // 2 :].min() > 0.5 * limit
 
 
 def test_case1_force_and_positions_hold_under_pushes(case1_runs):
@@ -248,3 +259,23 @@ def test_force_bad_input():
     wrong_frame.levels[0].tasks[0].frame = "flange"
     with pytest.raises(ConfigError, match=r"levels\[0\]\.tasks\[0\]\.frame"):
         build_scenario(wrong_frame)
+
+
+def test_sensor_noise_and_filter():
+    """Sensor noise is repeatable (a function of the tick) and the low-pass filter reduces it.
+
+    The noise stays below the force task's contact threshold (0.2 N): above it the contact-gated
+    integral would start during the approach (see SensorConfig)."""
+
+    def reading(noise, cutoff):
+        s = load_scenario("case1")
+        s.pushes = []
+        s.sensor.noise_std, s.sensor.cutoff_hz = noise, cutoff
+        _, log = simulate(s, duration=0.4)
+        return log["force"][50:]
+
+    raw = reading(0.04, 0.0)
+    np.testing.assert_array_equal(raw, reading(0.04, 0.0))
+    assert 0.03 < raw[:, 2].std() < 0.05
+    filtered = reading(0.04, 10.0)
+    assert filtered[:, 2].std() < 0.5 * raw[:, 2].std()

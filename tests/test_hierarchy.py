@@ -578,3 +578,26 @@ def test_unchecked_fast_path_matches():
         np.testing.assert_allclose(a.Jbar, b.Jbar, atol=1e-12)
         np.testing.assert_allclose(a.Lambda, b.Lambda, atol=1e-10)
         np.testing.assert_allclose(a.Jbar_dot, b.Jbar_dot, atol=1e-10)
+
+
+def test_mu_bar_is_the_task_space_coriolis_term():
+    """μ̄_i = J̄_i^#ᵀ C q̇ − Λ̄_i J̄̇_i q̇ (eqs 4, 18), term by term: J̄_i^#ᵀ = Λ̄_i J̄_i M⁻¹ on
+    the task levels and J̄_l^# = Zᵀ on the null-space level."""
+    rng = np.random.default_rng(21)
+    A = rng.standard_normal((7, 7))
+    M = A @ A.T + 7 * np.eye(7)
+    Js = [rng.standard_normal((3, 7)), rng.standard_normal((2, 7))]
+    M_dot = rng.standard_normal((7, 7))
+    Jds = [rng.standard_normal(J.shape) for J in Js]
+    h = prioritize(M, Js, M_dot=M_dot + M_dot.T, jacobian_dots=Jds)
+    Cv, v = rng.standard_normal(7), rng.standard_normal(7)
+    mu = h.mu_bar(Cv, v)
+    assert len(mu) == 3
+    Z = h.Z[-1]
+    null = h.levels[-1]
+    np.testing.assert_allclose(mu[-1], Z @ Cv - null.Lambda @ (null.Jbar_dot @ v), atol=1e-10)
+    for lv, m in zip(h.levels[:-1], mu[:-1], strict=True):
+        np.testing.assert_allclose(m, lv.Lambda @ (lv.Jbar_Minv @ Cv - lv.Jbar_dot @ v), atol=1e-9)
+    lean = prioritize(M, Js)
+    with pytest.raises(HierarchyError, match="Jbar_dot"):
+        lean.mu_bar(Cv, v)
