@@ -336,6 +336,28 @@ def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
             seen.setdefault(key, (task.kind, j))
 
 
+def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
+    """Raise a ConfigError if a position target lies beyond the arm's reach.
+
+    The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
+    than at the stretched configuration q = 0; the target is checked on the controlled axes only.
+    """
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.zeros(plant.num_positions()))
+    shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
+    shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
+    reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
+    distance = np.linalg.norm((task.target - shoulder)[task.rows])
+    if distance > reach:
+        raise ConfigError(
+            f"{field}.target",
+            [float(x) for x in task.target],
+            f"a point within reach on axes {task.axes!r}: {distance:.3f} m from the shoulder "
+            f"at {np.round(shoulder, 4).tolist()}, farther than the {reach:.3f} m the point "
+            "can reach",
+        )
+
+
 def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
     """The task objects of every level, targets filled in from the initial configuration."""
     context = plant.CreateDefaultContext()
@@ -366,7 +388,9 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
                     target = _finite(f"{field}.target", cfg.target, 3)
                 else:
                     target = probe.frame.CalcPoseInWorld(context) @ probe.point
-                tasks.append(PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common))
+                task = PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common)
+                check_reach(plant, scenario, task, field)
+                tasks.append(task)
             else:
                 probe = OrientationTask(target=np.eye(3), **common)
                 if cfg.target:
@@ -390,7 +414,8 @@ def check_ranks(plant: MultibodyPlant, levels, scenario: Scenario) -> None:
             M, jacobians, method=scenario.hierarchy.method, damping=scenario.hierarchy.damping
         )
     except HierarchyError as e:
-        raise HierarchyError(f"at q_initial = {scenario.q_initial}: {e}") from e
+        q = [round(float(x), 4) for x in scenario.q_initial]
+        raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
 
 
 def add_controller(

@@ -162,3 +162,17 @@ def test_cli_reports_errors_cleanly(capsys, tmp_path):
     blocked.write_text("")
     assert main(["run", "case3", "--out", str(blocked / "sub"), "--duration", "0.01"]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_unreachable_target(case3):
+    """A position target beyond the arm's reach is refused, with the distances."""
+    case3.levels[0].tasks[0].target = [-0.2, 0.0, 1.6]
+    message = _expect(case3, "levels[0].tasks[0].target", "within reach")
+    assert "m from the shoulder" in message
+
+
+def test_singular_start_names_the_damping_field(case3):
+    """A singular start names the level and the field that allows damped least squares."""
+    case3.q_initial = [0.0] * 7
+    message = _expect(case3, "level 1", error=HierarchyError)
+    assert "hierarchy.damping" in message and "np.float64" not in message
