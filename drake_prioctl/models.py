@@ -16,7 +16,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
-from drake_prioctl.errors import ConfigError
+from drake_prioctl.errors import ConfigError, PrioctlError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +62,18 @@ PAPER_Q: tuple[float, ...] = (0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi 
 
 
 def models_dir() -> pathlib.Path:
-    """Return ``<repo>/models``, the directory holding ``package.xml`` and the SDF files."""
-    return pathlib.Path(__file__).resolve().parent.parent / "models"
+    """Return ``<repo>/models``, the directory holding ``package.xml`` and the SDF files.
+
+    The models live at the top of the repository, beside the package, so the project is used
+    from a checkout (``pip install -e .``, as the Makefile does).
+    """
+    path = pathlib.Path(__file__).resolve().parent.parent / "models"
+    if not (path / "package.xml").is_file():
+        raise PrioctlError(
+            f"models/ not found at {path}: install drake_prioctl from a checkout with "
+            "`pip install -e .` (what `make demo` and `make test` do)"
+        )
+    return path
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:

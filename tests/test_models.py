@@ -356,7 +356,7 @@ def test_unknown_robot_raises_config_error():
 
 def test_models_load_offline():
     """The package map resolves package://drake_prioctl/... to <repo>/models from its
-    package.xml, and the model files reference nothing remote (no package://drake_models, no
+    package.xml, and the model files reference nothing remote (no other package, no
     URLs), so parsing needs no network."""
     plant = MultibodyPlant(0.0)
     parser = make_parser(plant)
