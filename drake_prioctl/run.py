@@ -67,50 +67,57 @@ class _Recorder:
         self.count = 0
         self.diverged: str | None = None
 
-    def __call__(self, root_context):
+    def _bind(self, root_context) -> None:
+        """Look up the ports and subsystem contexts once: the simulator keeps one root context
+        for the whole run, so these references stay valid (about 20 µs a tick saved)."""
         sys = self.built.systems
+
+        def port(system, name=None):
+            p = system.get_output_port() if name is None else system.GetOutputPort(name)
+            return p, system.GetMyContextFromRoot(root_context)
+
+        self._root = root_context
+        self._torque = port(sys["torque_sum"])
+        self._residual = port(sys["observer"])
+        self._truth = port(sys["pushes"], "external_generalized_force")
+        self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
+        self._errors = [port(level, "task_error") for level in self.levels]
+        self._snapshot = port(sys["hierarchy"], "hierarchy")
+        self._plant_ctx = self.plant.GetMyContextFromRoot(root_context)
+        self._pushes = sys["pushes"].pushes
+        self._zeros = np.zeros(self.plant.num_velocities())
+
+    def __call__(self, root_context):
+        if root_context is not getattr(self, "_root", None):
+            self._bind(root_context)
         t = root_context.get_time()
         t0 = time.perf_counter()
-        tau = (
-            sys["torque_sum"]
-            .get_output_port()
-            .Eval(sys["torque_sum"].GetMyContextFromRoot(root_context))
-        )
+        tau = self._torque[0].Eval(self._torque[1])
         self.tick_s.append(time.perf_counter() - t0)
-        plant_ctx = self.plant.GetMyContextFromRoot(root_context)
-        x = self.plant.GetPositionsAndVelocities(plant_ctx)
-        obs = sys["observer"]
-        r = obs.get_output_port().Eval(obs.GetMyContextFromRoot(root_context))
-        pushes = sys["pushes"]
-        tau_true = pushes.GetOutputPort("external_generalized_force").Eval(
-            pushes.GetMyContextFromRoot(root_context)
-        )
+        x = self.plant.GetPositionsAndVelocities(self._plant_ctx)
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x))):
             self.diverged = f"non-finite torque or state at t = {t:.3f} s"
             return EventStatus.Failed(self.diagram, self.diverged)
-        if self.sensor is not None:
-            ctx = self.sensor.GetMyContextFromRoot(root_context)
-            self.rows["force"].append(
-                np.copy(self.sensor.GetOutputPort("force_measured").Eval(ctx))
-            )
+        r = self._residual[0].Eval(self._residual[1])
+        # Σ JᵀF is zero between pushes: skip the port (and its Jacobians) then.
+        active = any(p.start < t < p.end for p in self._pushes)
+        tau_true = self._truth[0].Eval(self._truth[1]) if active else self._zeros
+        rows = self.rows
         n = len(x) // 2
-        for key, value in (
-            ("t", t),
-            ("q", x[:n]),
-            ("v", x[n:]),
-            ("r", r),
-            ("tau_true", tau_true),
-            ("tau", tau),
-        ):
-            self.rows[key].append(np.copy(value))
-        for k, level in enumerate(self.levels):
-            ctx = level.GetMyContextFromRoot(root_context)
-            self.errors[k].append(np.copy(level.GetOutputPort("task_error").Eval(ctx)))
+        rows["t"].append(t)
+        rows["q"].append(x[:n])  # GetPositionsAndVelocities returns a fresh array
+        rows["v"].append(x[n:])
+        rows["r"].append(np.copy(r))
+        rows["tau_true"].append(np.copy(tau_true))
+        rows["tau"].append(np.copy(tau))
+        if self._force is not None:
+            rows["force"].append(np.copy(self._force[0].Eval(self._force[1])))
+        for k, (error_port, ctx) in enumerate(self._errors):
+            self.errors[k].append(np.copy(error_port.Eval(ctx)))
         if self.progress is not None and self.count % 100 == 0:
             self.progress(t, self.duration, time.perf_counter() - self.wall0)
         if self.count % self.audit_every == 0:
-            h = sys["hierarchy"]
-            snapshot = h.GetOutputPort("hierarchy").Eval(h.GetMyContextFromRoot(root_context))
+            snapshot = self._snapshot[0].Eval(self._snapshot[1])
             e13, e14 = priority_residuals(snapshot.hierarchy)
             self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
         self.count += 1
