@@ -17,7 +17,6 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder
 
 from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.hierarchy import prioritize
 from drake_prioctl.models import ROBOTS, get_robot
 from drake_prioctl.overrides import apply_overrides, parse_value
 from drake_prioctl.scene import (
@@ -403,21 +402,6 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
     return levels
 
 
-def check_ranks(plant: MultibodyPlant, levels, scenario: Scenario) -> None:
-    """Raise a HierarchyError before simulating if a level is rank-deficient at q_initial."""
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, scenario.q_initial)
-    M = plant.CalcMassMatrix(context)
-    jacobians = [np.vstack([t.jacobian(plant, context) for t in level]) for level in levels]
-    try:
-        prioritize(
-            M, jacobians, method=scenario.hierarchy.method, damping=scenario.hierarchy.damping
-        )
-    except HierarchyError as e:
-        q = [round(float(x), 4) for x in scenario.q_initial]
-        raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
-
-
 def add_controller(
     builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
 ) -> dict[str, object]:
@@ -429,7 +413,19 @@ def add_controller(
     """
     s = resolved(scenario)
     levels = make_tasks(plant, s)
-    check_ranks(plant, levels, s)
+    # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level or a
+    # singular start is reported here, before anything is added to the builder.
+    try:
+        task_hierarchy = TaskHierarchy(
+            plant=plant,
+            levels=levels,
+            q_reference=s.q_initial,
+            method=s.hierarchy.method,
+            damping=s.hierarchy.damping,
+        )
+    except HierarchyError as e:
+        q = [round(float(x), 4) for x in s.q_initial]
+        raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
     n = plant.num_velocities()
     systems: dict[str, object] = {}
     needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
@@ -437,16 +433,7 @@ def add_controller(
         "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
     )
     systems["dynamics"] = dynamics
-    hierarchy = builder.AddNamedSystem(
-        "hierarchy",
-        TaskHierarchy(
-            plant=plant,
-            levels=levels,
-            q_reference=s.q_initial,
-            method=s.hierarchy.method,
-            damping=s.hierarchy.damping,
-        ),
-    )
+    hierarchy = builder.AddNamedSystem("hierarchy", task_hierarchy)
     systems["hierarchy"] = hierarchy
     observer = builder.AddNamedSystem(
         "observer",
