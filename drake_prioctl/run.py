@@ -84,7 +84,7 @@ class _Recorder:
         self._errors = [port(level, "task_error") for level in self.levels]
         self._snapshot = port(sys["hierarchy"], "hierarchy")
         self._plant_ctx = self.plant.GetMyContextFromRoot(root_context)
-        self._pushes = sys["pushes"].pushes
+        self._push_source = sys["pushes"]
         self._zeros = np.zeros(self.plant.num_velocities())
 
     def __call__(self, root_context):
@@ -100,7 +100,7 @@ class _Recorder:
             return EventStatus.Failed(self.diagram, self.diverged)
         r = self._residual[0].Eval(self._residual[1])
         # Σ JᵀF is zero between pushes: skip the port (and its Jacobians) then.
-        active = any(p.start < t < p.end for p in self._pushes)
+        active = self._push_source.active(t)
         tau_true = self._truth[0].Eval(self._truth[1]) if active else self._zeros
         rows = self.rows
         n = len(x) // 2
@@ -131,8 +131,8 @@ class _Recorder:
 
 
 def _push_mask(built: BuiltScenario, t: np.ndarray) -> np.ndarray:
-    pushes = built.systems["pushes"].pushes
-    return np.array([any(p.scale(ti) > 0 for p in pushes) for ti in t], dtype=bool)
+    source = built.systems["pushes"]
+    return np.array([bool(source.active(ti)) for ti in t], dtype=bool)
 
 
 def pushes_start(built: BuiltScenario) -> float:

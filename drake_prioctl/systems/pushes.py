@@ -136,7 +136,7 @@ class PushSource(LeafSystem):
         t = context.get_time()
         plant, ctx = self._plant, self._plant_context
         tau = np.zeros(plant.num_velocities())
-        if any(p.scale(t) > 0 for p in self._pushes):
+        if self.active(t):
             plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
             world = plant.world_frame()
             for push, body in zip(self._pushes, self._bodies, strict=True):
