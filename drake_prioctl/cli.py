@@ -14,6 +14,8 @@ import numpy as np
 from drake_prioctl.errors import PrioctlError
 
 DIAGRAM_DIR = Path(__file__).resolve().parent.parent / "diagrams"
+#: How task errors are printed: SI unit of metrics.json → (scale, printed unit).
+DISPLAY_UNITS = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}
 
 
 def _summary(metrics: dict) -> str:
@@ -25,7 +27,7 @@ def _summary(metrics: dict) -> str:
         f"  {'task':<14}{'level':>6}{'peak':>12}{'peak in pushes':>16}{'rms':>12}",
     ]
     for t in metrics["tasks"]:
-        scale, unit = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}[t["units"]]
+        scale, unit = DISPLAY_UNITS[t["units"]]
         lines.append(
             f"  {t['name']:<14}{t['level']:>6}{t['peak_error'] * scale:>9.3f} {unit:<3}"
             f"{t['peak_error_during_pushes'] * scale:>12.3f} {unit:<3}"
@@ -146,7 +148,7 @@ def cmd_compare(args) -> int:
     print(f"{scenario.name}: peak task error during the pushes, with and without the observer")
     print(f"  {'task':<16}{'level':>6}{'with':>14}{'without':>14}{'ratio':>9}")
     for row in table:
-        scale, unit = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}[row["units"]]
+        scale, unit = DISPLAY_UNITS[row["units"]]
         print(
             f"  {row['task']:<16}{row['level']:>6}{row['peak_with_observer'] * scale:>10.3f} "
             f"{unit:<3}{row['peak_without_observer'] * scale:>10.3f} {unit:<3}"
