@@ -41,11 +41,25 @@ class ArmDynamics:
     M_dot: np.ndarray | None = None  # (nv, nv) Ṁ along q̇, when asked for
 
 
-def finite_difference_step(v: np.ndarray) -> float:
-    """ε of the central differences along q̇ (q ± ε q̇): a joint step of 1e-6 rad at most; 0 at
-    rest (derivatives along q̇ = 0 are zero)."""
+def derivative_along_velocity(plant: MultibodyPlant, contexts, q, v, evaluate, at_rest):
+    """The time derivative of `evaluate` along q(t) = q + t q̇, by a central difference.
+
+    `evaluate` maps a plant context (positions set) to an array or a list of arrays; `contexts`
+    are two scratch contexts, overwritten with q ± ε q̇, ε making the largest joint step 1e-6 rad.
+    At rest the derivative is zero and `at_rest()` is returned. Drake gives C q̇ and J̇ q̇ but not
+    Ṁ or the matrices J̇: both come from here.
+    """
     speed = float(np.max(np.abs(v))) if v.size else 0.0
-    return 1e-6 / speed if speed > 1e-12 else 0.0
+    if speed <= 1e-12:
+        return at_rest()
+    eps = 1e-6 / speed
+    plus, minus = contexts
+    plant.SetPositions(plus, q + eps * v)
+    plant.SetPositions(minus, q - eps * v)
+    a, b = evaluate(plus), evaluate(minus)
+    if isinstance(a, list):
+        return [(x - y) / (2 * eps) for x, y in zip(a, b, strict=True)]
+    return (a - b) / (2 * eps)
 
 
 def compute_arm_dynamics(
@@ -53,8 +67,8 @@ def compute_arm_dynamics(
 ) -> ArmDynamics:
     """ArmDynamics at state x, using three scratch plant contexts (overwritten here).
 
-    Ṁ comes from a central difference of M along q̇ (Drake gives C q̇ but not C, nor Ṁ): one
-    direction, two mass matrices, 1e-9 relative accuracy.
+    Ṁ comes from `derivative_along_velocity` of M: one direction, two mass matrices, 1e-9
+    relative accuracy.
     """
     ctx, ctx_plus, ctx_minus = contexts
     nq = plant.num_positions()
@@ -63,13 +77,9 @@ def compute_arm_dynamics(
     M = plant.CalcMassMatrix(ctx)
     M_dot = None
     if with_M_dot:
-        eps = finite_difference_step(v)
-        if eps > 0.0:
-            plant.SetPositions(ctx_plus, q + eps * v)
-            plant.SetPositions(ctx_minus, q - eps * v)
-            M_dot = (plant.CalcMassMatrix(ctx_plus) - plant.CalcMassMatrix(ctx_minus)) / (2 * eps)
-        else:
-            M_dot = np.zeros_like(M)
+        M_dot = derivative_along_velocity(
+            plant, (ctx_plus, ctx_minus), q, v, plant.CalcMassMatrix, lambda: np.zeros_like(M)
+        )
     return ArmDynamics(
         q=q,
         v=v,
@@ -234,17 +244,14 @@ class TaskHierarchy(LeafSystem):
                     "arm_dynamics.M_dot", None, "Ṁ (ArmDynamicsSystem(with_M_dot=True))"
                 )
             M_dot = dynamics.M_dot
-            eps = finite_difference_step(v)
-            if eps > 0.0:
-                plant.SetPositions(self._ctx_plus, q + eps * v)
-                plant.SetPositions(self._ctx_minus, q - eps * v)
-                jacobian_dots = [
-                    (self._jacobian(level, self._ctx_plus) - self._jacobian(level, self._ctx_minus))
-                    / (2 * eps)
-                    for level in self._levels
-                ]
-            else:
-                jacobian_dots = [np.zeros_like(J) for J in jacobians]
+            jacobian_dots = derivative_along_velocity(
+                plant,
+                (self._ctx_plus, self._ctx_minus),
+                q,
+                v,
+                lambda c: [self._jacobian(level, c) for level in self._levels],
+                lambda: [np.zeros_like(J) for J in jacobians],
+            )
         hierarchy = prioritize(
             dynamics.M,
             jacobians,
