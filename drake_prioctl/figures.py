@@ -38,6 +38,14 @@ def _shade(ax, intervals, label: bool) -> None:
             )
 
 
+def _save(fig, path: Path, title: str) -> None:
+    """Title, lay out, write the PNG and free the figure."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _task_columns(metrics: dict) -> list[tuple[dict, slice]]:
     """Each task with its columns in error_level_<k>."""
     out, start = [], {}
@@ -143,10 +151,7 @@ def plot_tasks(metrics: dict, log: dict, path: Path, other: tuple[dict, dict] | 
         ax.legend(fontsize=7, loc="upper right", ncol=2, framealpha=0.8)
     axes[-1, 0].set_xlabel("time [s]")
     what = "task errors" if other is None else "task errors, with and without the observer"
-    fig.suptitle(_title(metrics, what) if other is None else f"{metrics['scenario']}: {what}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, _title(metrics, what) if other is None else f"{metrics['scenario']}: {what}")
 
 
 def plot_torques(metrics: dict, log: dict, path: Path) -> None:
@@ -165,10 +170,7 @@ def plot_torques(metrics: dict, log: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="upper right", ncol=2)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(_title(metrics, "external torque, estimate and ground truth"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, _title(metrics, "external torque, estimate and ground truth"))
 
 
 def plot_force(metrics: dict, log: dict, path: Path) -> None:
@@ -182,10 +184,7 @@ def plot_force(metrics: dict, log: dict, path: Path) -> None:
     ax.set_ylabel("measured force [N]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right", ncol=3)
-    fig.suptitle(_title(metrics, "tip force f_f (F/T sensor)"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, _title(metrics, "tip force f_f (F/T sensor)"))
 
 
 def plot_joints(metrics: dict, log: dict, path: Path) -> None:
@@ -199,10 +198,7 @@ def plot_joints(metrics: dict, log: dict, path: Path) -> None:
     ax.set_ylabel("joint angle [deg]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    fig.suptitle(_title(metrics, "joint trajectories"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, _title(metrics, "joint trajectories"))
 
 
 def write_figures(metrics: dict, log: dict, out_dir: Path) -> list[Path]:
