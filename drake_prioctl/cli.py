@@ -87,8 +87,8 @@ class Progress:
 
 
 def _scenario_from_args(args):
-    from drake_prioctl.overrides import apply_overrides, parse_assignment
-    from drake_prioctl.scenarios import for_robot, load_scenario
+    from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
+    from drake_prioctl.scenarios import load_scenario
 
     scenario = load_scenario(args.scenario)
     scenario = for_robot(scenario, getattr(args, "robot", None))
@@ -198,7 +198,8 @@ def stable_graphviz(dot: str) -> str:
 
 def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
     """Write <out_dir>/<name>.dot, and .svg when graphviz's `dot` is installed."""
-    from drake_prioctl.scenarios import build_scenario, load_scenario
+    from drake_prioctl.builder import build_scenario
+    from drake_prioctl.scenarios import load_scenario
 
     built = build_scenario(load_scenario(name))
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -230,7 +231,8 @@ def tick_benchmark(name: str = "case3", samples: int = 500, seed: int = 0) -> di
     """Median and 90th-percentile time of one controller tick — every controller system evaluated
     once at a fresh state, the observer's update and the sensor included — over states near the
     scenario's q_initial."""
-    from drake_prioctl.scenarios import build_scenario, load_scenario
+    from drake_prioctl.builder import build_scenario
+    from drake_prioctl.scenarios import load_scenario
 
     built = build_scenario(load_scenario(name))
     ctx = built.diagram.CreateDefaultContext()

@@ -10,6 +10,8 @@ import re
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
 from drake_prioctl.errors import ConfigError
+from drake_prioctl.models import get_robot
+from drake_prioctl.scenarios import Scenario
 
 _TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
 
@@ -89,8 +91,6 @@ def apply_overrides(scenario, assignments: list[tuple[str, object]]):
     data = yaml_load(data=yaml_dump_typed(scenario))
     for path, value in assignments:
         _set(data, parse_path(path), value, path)
-    from drake_prioctl.scenarios import Scenario  # scenarios imports this module
-
     try:
         return yaml_load_typed(schema=Scenario, data=_dump(data))
     except Exception as e:  # a value of the wrong type
@@ -104,3 +104,19 @@ def _dump(data) -> str:
     from pydrake.common.yaml import yaml_dump
 
     return yaml_dump(data)
+
+
+def for_robot(scenario: Scenario, robot: str | None) -> Scenario:
+    """The scenario mapped to `robot` by its `robot_variants` (a copy; None: unchanged)."""
+    if robot is None or robot == scenario.robot:
+        return scenario
+    get_robot(robot)
+    if robot not in scenario.robot_variants:
+        mapped = [scenario.robot, *sorted(scenario.robot_variants)]
+        raise ConfigError(
+            "--robot", robot, f"a robot this scenario maps: one of {mapped} (robot_variants)"
+        )
+    assignments = [("robot", robot)] + [
+        (path, parse_value(text, path)) for path, text in scenario.robot_variants[robot].items()
+    ]
+    return apply_overrides(scenario, assignments)

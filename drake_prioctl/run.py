@@ -9,8 +9,9 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from drake_prioctl.builder import BuiltScenario, build_scenario
 from drake_prioctl.errors import ConfigError, PrioctlError
-from drake_prioctl.scenarios import BuiltScenario, Scenario, build_scenario, resolved
+from drake_prioctl.scenarios import Scenario, resolved
 
 
 class SimulationDiverged(PrioctlError):

@@ -1,4 +1,6 @@
-"""Scenarios as data (YAML via pydrake's yaml_load_typed) and the builder that wires a diagram.
+"""Scenarios as data (YAML via pydrake's yaml_load_typed), loaded and validated; no wiring.
+
+The diagram is built from a scenario by `drake_prioctl.builder`.
 
 No ``from __future__ import annotations`` here: yaml_load_typed reads the field types unresolved.
 """
@@ -11,32 +13,11 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder
 
-from drake_prioctl.errors import ConfigError, HierarchyError
+from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import ROBOTS, get_robot
-from drake_prioctl.overrides import apply_overrides, parse_value
-from drake_prioctl.scene import (
-    SENSOR_JOINT,
-    TOOL_TIP_FRAME,
-    BoxConfig,
-    ToolConfig,
-    add_scene,
-)
-from drake_prioctl.systems.controller import (
-    ArmDynamicsSystem,
-    GravityCoriolisCompensation,
-    NullSpaceImpedance,
-    TaskHierarchy,
-    TaskLevelController,
-)
-from drake_prioctl.systems.observer import DISCRETISATIONS, MomentumObserver
-from drake_prioctl.systems.pushes import Push, PushSource
-from drake_prioctl.systems.sensor import ForceTorqueSensor
-from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
+from drake_prioctl.scene import TOOL_TIP_FRAME, BoxConfig, ToolConfig
+from drake_prioctl.systems.observer import DISCRETISATIONS
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 TASK_KINDS = ("position", "orientation", "force")
@@ -228,23 +209,7 @@ def load_scenario(name_or_path: str) -> Scenario:
     return scenario
 
 
-def for_robot(scenario: Scenario, robot: str | None) -> Scenario:
-    """The scenario mapped to `robot` by its `robot_variants` (a copy; None: unchanged)."""
-    if robot is None or robot == scenario.robot:
-        return scenario
-    get_robot(robot)
-    if robot not in scenario.robot_variants:
-        mapped = [scenario.robot, *sorted(scenario.robot_variants)]
-        raise ConfigError(
-            "--robot", robot, f"a robot this scenario maps: one of {mapped} (robot_variants)"
-        )
-    assignments = [("robot", robot)] + [
-        (path, parse_value(text, path)) for path, text in scenario.robot_variants[robot].items()
-    ]
-    return apply_overrides(scenario, assignments)
-
-
-def _finite(field: str, value, k: int | None = None) -> np.ndarray:
+def finite_array(field: str, value, k: int | None = None) -> np.ndarray:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if (k is not None and arr.shape != (k,)) or not np.all(np.isfinite(arr)):
         expected = f"{k} finite numbers" if k is not None else "finite numbers"
@@ -260,9 +225,9 @@ def resolved(scenario: Scenario) -> Scenario:
     """
     s = copy.deepcopy(scenario)
     n = len(get_robot(s.robot).joints)
-    s.q_initial = list(_finite("q_initial", s.q_initial or PAPER_Q, n))
+    s.q_initial = list(finite_array("q_initial", s.q_initial or PAPER_Q, n))
     s.nullspace.q_desired = list(
-        _finite("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n)
+        finite_array("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n)
     )
     if not (np.isfinite(s.duration) and s.duration > 0):
         raise ConfigError("duration", s.duration, "a positive time [s]")
@@ -335,330 +300,19 @@ def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
             seen.setdefault(key, (task.kind, j))
 
 
-def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
-    """Raise a ConfigError if a position target lies beyond the arm's reach.
-
-    The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
-    than at the stretched configuration q = 0; the target is checked on the controlled axes only.
-    """
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, np.zeros(plant.num_positions()))
-    shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
-    shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
-    reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
-    distance = np.linalg.norm((task.target - shoulder)[task.rows])
-    if distance > reach:
-        raise ConfigError(
-            f"{field}.target",
-            [float(x) for x in task.target],
-            f"a point within reach on axes {task.axes!r}: {distance:.3f} m from the shoulder "
-            f"at {np.round(shoulder, 4).tolist()}, farther than the {reach:.3f} m the point "
-            "can reach",
-        )
-
-
-def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
-    """The task objects of every level, targets filled in from the initial configuration."""
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, scenario.q_initial)
-    levels = []
-    for i, level in enumerate(scenario.levels):
-        tasks = []
-        for j, cfg in enumerate(level.tasks):
-            field = f"levels[{i}].tasks[{j}]"
-            common = dict(
-                plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
-            )
-            if cfg.kind == "force":
-                tasks.append(
-                    ForceTask(
-                        axes=cfg.axes,
-                        point=cfg.point,
-                        target=_finite(f"{field}.target", cfg.target, 3),
-                        ki=cfg.ki,
-                        integral_limit=cfg.integral_limit,
-                        contact_threshold=cfg.contact_threshold,
-                        **common,
-                    )
-                )
-            elif cfg.kind == "position":
-                probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
-                if cfg.target:
-                    target = _finite(f"{field}.target", cfg.target, 3)
-                else:
-                    target = probe.frame.CalcPoseInWorld(context) @ probe.point
-                task = PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common)
-                check_reach(plant, scenario, task, field)
-                tasks.append(task)
-            else:
-                probe = OrientationTask(target=np.eye(3), **common)
-                if cfg.target:
-                    rpy = _finite(f"{field}.target", cfg.target, 3)
-                    target = RollPitchYaw(rpy).ToRotationMatrix().matrix()
-                else:
-                    target = probe.frame.CalcPoseInWorld(context).rotation().matrix()
-                tasks.append(OrientationTask(target=target, **common))
-        levels.append(tasks)
-    return levels
-
-
-def add_controller(
-    builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
-) -> dict[str, object]:
-    """Wire the whole controller–observer of `scenario` to `plant` (finalized, in `builder`).
-
-    Systems are added by name: "dynamics", "hierarchy", "level_1" … "level_{l-1}", "nullspace",
-    "gravity_coriolis", "observer", "torque_sum"; the sum drives the plant's actuation input and
-    the observer reads the plant's net actuation. Returns the systems by name.
-    """
-    s = resolved(scenario)
-    levels = make_tasks(plant, s)
-    # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level or a
-    # singular start is reported here, before anything is added to the builder.
-    try:
-        task_hierarchy = TaskHierarchy(
-            plant=plant,
-            levels=levels,
-            q_reference=s.q_initial,
-            method=s.hierarchy.method,
-            damping=s.hierarchy.damping,
-        )
-    except HierarchyError as e:
-        q = [round(float(x), 4) for x in s.q_initial]
-        raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
-    n = plant.num_velocities()
-    systems: dict[str, object] = {}
-    needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
-    dynamics = builder.AddNamedSystem(
-        "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
-    )
-    systems["dynamics"] = dynamics
-    hierarchy = builder.AddNamedSystem("hierarchy", task_hierarchy)
-    systems["hierarchy"] = hierarchy
-    observer = builder.AddNamedSystem(
-        "observer",
-        MomentumObserver(
-            num_velocities=n,
-            gain=s.observer.gain,
-            time_step=s.time_step,
-            discretisation=s.observer.discretisation,
-        ),
-    )
-    systems["observer"] = observer
-    torque_sources = []
-    for i, tasks in enumerate(levels):
-        level = builder.AddNamedSystem(
-            f"level_{i + 1}",
-            TaskLevelController(
-                level=i,
-                tasks=tasks,
-                num_velocities=n,
-                compensate=s.observer.compensate,
-                time_step=s.time_step,
-            ),
-        )
-        builder.Connect(
-            observer.get_output_port(), level.GetInputPort("external_generalized_force_estimated")
-        )
-        torque_sources.append(level)
-        systems[f"level_{i + 1}"] = level
-    nullspace = builder.AddNamedSystem(
-        "nullspace",
-        NullSpaceImpedance(
-            q_desired=s.nullspace.q_desired,
-            stiffness=s.nullspace.stiffness,
-            damping=s.nullspace.damping,
-        ),
-    )
-    compensation = builder.AddNamedSystem(
-        "gravity_coriolis", GravityCoriolisCompensation(num_velocities=n)
-    )
-    systems["nullspace"] = nullspace
-    systems["gravity_coriolis"] = compensation
-    torque_sources += [nullspace, compensation]
-    total = builder.AddNamedSystem("torque_sum", Adder(len(torque_sources), n))
-    systems["torque_sum"] = total
-    for k, source in enumerate(torque_sources):
-        builder.Connect(
-            source.GetOutputPort("generalized_force_commanded"), total.get_input_port(k)
-        )
-    for reader in torque_sources[:-1]:  # the levels and the null space
-        builder.Connect(hierarchy.GetOutputPort("hierarchy"), reader.GetInputPort("hierarchy"))
-    for reader in (hierarchy, observer, compensation):
-        builder.Connect(dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics"))
-    builder.Connect(plant.get_state_output_port(), dynamics.GetInputPort("state_estimated"))
-    force_levels = [systems[f"level_{i + 1}"] for i, t in enumerate(levels) if _has_force(t)]
-    if plant.HasJointNamed(SENSOR_JOINT):
-        sensor = builder.AddNamedSystem(
-            "ft_sensor",
-            ForceTorqueSensor(
-                plant=plant,
-                joint=SENSOR_JOINT,
-                tip_frame=TOOL_TIP_FRAME,
-                time_step=s.time_step,
-                noise_std=s.sensor.noise_std,
-                cutoff_hz=s.sensor.cutoff_hz,
-                seed=s.sensor.seed,
-            ),
-        )
-        systems["ft_sensor"] = sensor
-        builder.Connect(plant.get_state_output_port(), sensor.GetInputPort("state"))
-        builder.Connect(
-            plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces")
-        )
-        # The intentional contact is measured and excluded from the residual (eq 21).
-        builder.Connect(
-            sensor.GetOutputPort("contact_generalized_force_measured"),
-            observer.GetInputPort("contact_generalized_force_measured"),
-        )
-        for level in force_levels:
-            builder.Connect(
-                sensor.GetOutputPort("force_measured"), level.GetInputPort("force_measured")
-            )
-    elif force_levels:
-        raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
-    builder.Connect(
-        plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
-    )
-    builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
-    return systems
-
-
-def _has_force(tasks) -> bool:
-    return any(t.kind == "force" for t in tasks)
-
-
-@dataclasses.dataclass
-class BuiltScenario:
-    """A built diagram and handles to its parts."""
-
-    scenario: Scenario  # the resolved copy
-    diagram: Diagram
-    plant: MultibodyPlant
-    systems: dict[str, object]
-
-
-def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
-    """Scene, pushes and controller of `scenario` in one diagram; every error before simulating.
-
-    With `meshcat`, the diagram also draws the robot, the contact forces and the pushes there.
-    """
-    s = resolved(scenario)
-    builder = DiagramBuilder()
-    plant, scene_graph, _ = add_scene(
-        builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
-    )
-    systems = add_controller(builder, plant, s)
-    pushes = builder.AddNamedSystem(
-        "pushes",
-        PushSource(
-            plant=plant,
-            pushes=[
-                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
-                for p in s.pushes
-            ],
-        ),
-    )
-    builder.Connect(
-        pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
-    )
-    builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
-    systems["pushes"] = pushes
-    systems["scene_graph"] = scene_graph
-    if meshcat is not None:
-        from drake_prioctl.visualization import add_visualization
-
-        systems.update(add_visualization(builder, {**systems, "plant": plant}, meshcat))
-    diagram = builder.Build()
-    diagram.set_name(s.name or "scenario")
-    built = BuiltScenario(s, diagram, plant, systems)
-    check_initial_contact(built)
-    check_force_directions(built)
-    return built
-
-
-def check_initial_contact(built: BuiltScenario) -> None:
-    """Raise a ConfigError if an environment body intersects the robot or tool at q_initial."""
-    s = built.scenario
-    if not s.environment:
-        return
-    plant, scene_graph = built.plant, built.systems["scene_graph"]
-    context = built.diagram.CreateDefaultContext()
-    plant.SetPositions(plant.GetMyMutableContextFromRoot(context), s.q_initial)
-    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
-    inspector = query.inspector()
-    env = {box.name: i for i, box in enumerate(s.environment)}
-    for pair in query.ComputePointPairPenetration():
-        names = [
-            plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name() for g in (pair.id_A, pair.id_B)
-        ]
-        inside = [n for n in names if n in env]
-        if len(inside) == 1 and pair.depth > 1e-4:
-            other = names[1 - names.index(inside[0])]
-            i = env[inside[0]]
-            raise ConfigError(
-                f"environment[{i}]",
-                inside[0],
-                f"a body clear of the robot at q_initial (it overlaps {other} by "
-                f"{pair.depth * 1e3:.1f} mm)",
-            )
-
-
-def check_force_directions(built: BuiltScenario) -> None:
-    """Raise a ConfigError if a force target points away from the surface it should press.
-
-    The surface is the environment box nearest to the contact point at q_initial; pressing means
-    the tool's force on it points from the tip into the box (f_d · d > 0, d toward the box).
-    """
-    s = built.scenario
-    plant = built.plant
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, s.q_initial)
-    for k in range(len(s.levels)):
-        for j, task in enumerate(built.systems[f"level_{k + 1}"].tasks):
-            if task.kind != "force":
-                continue
-            p = task.frame.CalcPoseInWorld(context) @ task.point
-            best = None
-            for box in s.environment:
-                X = RigidTransform(RollPitchYaw(box.rpy), np.asarray(box.position, dtype=float))
-                local = X.inverse() @ p
-                half = 0.5 * np.asarray(box.size)
-                closest = X @ np.clip(local, -half, half)
-                d = closest - p
-                if best is None or np.linalg.norm(d) < np.linalg.norm(best[1]):
-                    best = (box.name, d)
-            field = f"levels[{k}].tasks[{j}].target"
-            if best is None:
-                raise ConfigError(field, list(task.target), "a surface to press: add a panel")
-            name, d = best
-            f_d = np.zeros(3)
-            f_d[task.rows] = task.target[task.rows]
-            if np.linalg.norm(d) > 1e-9 and f_d @ d <= 0:
-                direction = d / np.linalg.norm(d)
-                raise ConfigError(
-                    field,
-                    list(task.target),
-                    f"a force pointing into {name!r} (from the tip toward it: "
-                    f"{np.round(direction, 3).tolist()}); the target is the force the tool "
-                    "exerts on the environment",
-                )
-
-
 __all__ = [
+    "PAPER_Q",
     "ROBOTS",
     "BoxConfig",
-    "BuiltScenario",
     "HierarchyConfig",
     "LevelConfig",
     "NullSpaceConfig",
     "ObserverConfig",
     "PushConfig",
     "Scenario",
+    "SensorConfig",
     "TaskConfig",
-    "add_controller",
-    "build_scenario",
-    "for_robot",
+    "ToolConfig",
     "load_scenario",
     "resolved",
     "scenario_names",

@@ -12,10 +12,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
+from drake_prioctl.builder import build_scenario
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import PAPER_Q
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import build_scenario, load_scenario
+from drake_prioctl.scenarios import load_scenario
 from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, ToolConfig, add_scene
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import quaternion_error

@@ -6,8 +6,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_prioctl.builder import build_scenario, make_tasks
 from drake_prioctl.models import PAPER_Q, add_robot
-from drake_prioctl.scenarios import build_scenario, load_scenario, make_tasks, resolved
+from drake_prioctl.scenarios import load_scenario, resolved
 from drake_prioctl.systems.controller import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
@@ -264,7 +265,7 @@ def test_diagram_holds_separate_systems():
 
 def test_builder_in_user_diagram():
     """add_controller wires a controller into a user's own DiagramBuilder and plant."""
-    from drake_prioctl.scenarios import add_controller
+    from drake_prioctl.builder import add_controller
     from drake_prioctl.scene import add_scene
 
     builder = DiagramBuilder()

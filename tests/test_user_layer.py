@@ -10,8 +10,8 @@ import pytest
 
 from drake_prioctl.cli import Progress, main
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.overrides import apply_overrides, parse_assignment
-from drake_prioctl.scenarios import for_robot, load_scenario
+from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
+from drake_prioctl.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -4,16 +4,11 @@ import copy
 
 import pytest
 
+from drake_prioctl.builder import build_scenario
 from drake_prioctl.cli import main
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import (
-    LevelConfig,
-    PushConfig,
-    TaskConfig,
-    build_scenario,
-    load_scenario,
-)
+from drake_prioctl.scenarios import LevelConfig, PushConfig, TaskConfig, load_scenario
 
 
 @pytest.fixture
