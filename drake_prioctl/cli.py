@@ -1,12 +1,12 @@
 """The drake-prioctl command: run a scenario, export its diagram, benchmark the controller."""
 
 import argparse
+import dataclasses
 import json
 import re
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -227,62 +227,38 @@ def cmd_diagram(args) -> int:
     return 0
 
 
-def tick_benchmark(name: str = "case3", samples: int = 500, seed: int = 0) -> dict:
-    """Median and 90th-percentile time of one controller tick — every controller system evaluated
-    once at a fresh state, the observer's update and the sensor included — over states near the
-    scenario's q_initial."""
-    from drake_prioctl.builder import build_scenario
-    from drake_prioctl.scenarios import load_scenario
-
-    built = build_scenario(load_scenario(name))
-    ctx = built.diagram.CreateDefaultContext()
-    plant_ctx = built.plant.GetMyMutableContextFromRoot(ctx)
-    total = built.systems["torque_sum"]
-    total_ctx = total.GetMyContextFromRoot(ctx)
-    obs = built.systems["observer"]
-    obs_ctx = obs.GetMyContextFromRoot(ctx)
-    rng = np.random.default_rng(seed)
-    q0 = np.asarray(built.scenario.q_initial)
-    times = []
-    for _ in range(samples):
-        x = np.r_[q0 + 0.05 * rng.standard_normal(q0.size), 0.2 * rng.standard_normal(q0.size)]
-        built.plant.SetPositionsAndVelocities(plant_ctx, x)
-        t0 = time.perf_counter()
-        total.get_output_port().Eval(total_ctx)
-        obs.EvalUniquePeriodicDiscreteUpdate(obs_ctx)
-        times.append(time.perf_counter() - t0)
-    times = np.asarray(times[10:]) * 1e6
-    return {"median_us": float(np.median(times)), "p90_us": float(np.percentile(times, 90))}
-
-
 def cmd_bench(args) -> int:
-    from drake_prioctl.run import simulate
-    from drake_prioctl.scenarios import load_scenario, scenario_names
+    from drake_prioctl.bench import bench_case, format_case, levels_benchmark, write_json
+    from drake_prioctl.scenarios import scenario_names
 
-    names = args.scenario or scenario_names()
-    results = []
-    for name in names:
-        tick = tick_benchmark(name)
-        metrics, _ = simulate(load_scenario(name), duration=args.duration)
-        result = {
-            "scenario": name,
-            "tick_median_us": round(tick["median_us"], 1),
-            "tick_p90_us": round(tick["p90_us"], 1),
-            "in_run_tick_median_us": round(metrics["controller_tick_us_median"], 1),
-            "real_time_factor": round(metrics["real_time_factor"], 3),
-            "simulated_s": metrics["duration_s"],
-            "wall_s": round(metrics["wall_s"], 2),
-        }
-        results.append(result)
-        print(
-            f"{name}: controller tick median {tick['median_us']:.0f} us (p90 "
-            f"{tick['p90_us']:.0f}, in run {metrics['controller_tick_us_median']:.0f}), "
-            f"real-time factor {metrics['real_time_factor']:.2f} "
-            f"({metrics['duration_s']:.1f} s in {metrics['wall_s']:.1f} s)"
-        )
-    print("targets: tick <= 150 us; real-time factor >= 2 (case3), >= 1 (case1, contact)")
-    print(json.dumps(results))
+    out: dict = {"machine": _machine()}
+    if args.levels:
+        result = levels_benchmark(args.levels)
+        for row in result["levels"]:
+            print(
+                f"{row['levels']} level(s): tick median {row['tick_us_median']:.0f} us, "
+                f"p99 {row['tick_us_p99']:.0f} us"
+            )
+        print(f"cost per added one-dimensional level: {result['us_per_level']:.0f} us")
+        out["levels"] = result
+    else:
+        names = args.scenario or [n for n in scenario_names() if n in ("case1", "case2", "case3")]
+        out["cases"] = []
+        for name in names:
+            b = bench_case(name, duration=args.duration, repeats=args.repeats)
+            print(format_case(b), flush=True)
+            out["cases"].append(dataclasses.asdict(b))
+        print("targets: cpu_ratio_vs_idc <= 2.5 (case3), <= 1.5 (case1); p99 <= 2 x median")
+    if args.json:
+        write_json(args.json, out)
     return 0
+
+
+def _machine() -> str:
+    import os
+    import platform
+
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -320,9 +296,14 @@ def main(argv: list[str] | None = None) -> int:
     diagram.add_argument("--all", action="store_true", help="every shipped scenario")
     diagram.add_argument("--out", help="folder (default diagrams/)")
     diagram.set_defaults(func=cmd_diagram)
-    bench = sub.add_parser("bench", help="print the controller tick and the real-time factor")
-    bench.add_argument("scenario", nargs="*", help="scenarios (default: every shipped one)")
+    bench = sub.add_parser(
+        "bench", help="CPU against Drake's C++ InverseDynamicsController, tick, real-time factor"
+    )
+    bench.add_argument("scenario", nargs="*", help="scenarios (default: case1, case2, case3)")
     bench.add_argument("--duration", type=float, help="override the simulated time [s]")
+    bench.add_argument("--repeats", type=int, default=2, help="alternating runs of each (2)")
+    bench.add_argument("--levels", type=int, help="instead: 1..N one-dimensional levels")
+    bench.add_argument("--json", help="also write the numbers to this file")
     bench.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
     try:

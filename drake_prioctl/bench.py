@@ -1,0 +1,257 @@
+"""`drake-prioctl bench`: the controller's cost, measured against Drake's C++ controller.
+
+Speed is quoted as a ratio measured in one process, so that it carries from one machine to
+another: the CPU time of a whole run of a case under our controller–observer, divided by the CPU
+time of the same plant, scene and pushes under Drake's C++ `InverseDynamicsController` (joint
+gains K_p = 900, K_d = 60, holding one configuration). The two runs alternate, `repeats` times,
+and the smallest time of each is kept (the least disturbed by the rest of the machine).
+
+- For a case with contact (Case I) the C++ controller holds the configuration where our run
+  ends, pressing the panel, so that both runs carry the same contact.
+- Both runs are bare: no logging monitor, no Meshcat. The tick is measured in a third run with a
+  monitor that only times the evaluation of the torque that drives the plant: that evaluation,
+  right after the plant's step, computes the whole controller once and the next tick's discrete
+  updates reuse it from the cache (see run.py). The observer's own update is in the CPU ratio,
+  not in the tick.
+- `levels_benchmark` times one tick at fresh states for 1..N one-dimensional position levels,
+  to show how the cost grows per level.
+
+Imports run one way: cli → bench → builder / run.
+"""
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_prioctl.builder import BuiltScenario, build_scenario
+from drake_prioctl.models import add_robot, get_robot
+from drake_prioctl.run import simulate
+from drake_prioctl.scenarios import LevelConfig, Scenario, TaskConfig, load_scenario, resolved
+from drake_prioctl.scene import add_scene, add_tool
+from drake_prioctl.systems.pushes import Push, PushSource
+
+IDC_KP = 900.0  # [1/s^2]
+IDC_KD = 60.0  # [1/s]
+
+
+def _actuation_source(built: BuiltScenario):
+    """The output port that drives the plant's actuation input, whatever system it is."""
+    target = (built.plant, built.plant.get_actuation_input_port().get_index())
+    for (system, index), (source, out) in built.diagram.connection_map().items():
+        if system is target[0] and index == target[1]:
+            return source.get_output_port(out)
+    raise RuntimeError("the plant's actuation input is not connected")
+
+
+def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
+    """The scene and pushes of `scenario` under Drake's C++ InverseDynamicsController holding
+    `q_hold`: (diagram, plant). Its model is a contact-free plant of the robot and tool."""
+    s = resolved(scenario)
+    builder = DiagramBuilder()
+    plant, _, _ = add_scene(
+        builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
+    )
+    model = MultibodyPlant(time_step=0.0)
+    instance = add_robot(model, s.robot)
+    if s.tool.enabled:
+        add_tool(model, model.GetFrameByName(get_robot(s.robot).flange_frame, instance), s.tool)
+    model.Finalize()
+    n = model.num_velocities()
+    idc = builder.AddNamedSystem(
+        "idc",
+        InverseDynamicsController(
+            model, np.full(n, IDC_KP), np.zeros(n), np.full(n, IDC_KD), False
+        ),
+    )
+    desired = builder.AddNamedSystem(
+        "desired", ConstantVectorSource(np.concatenate([q_hold, np.zeros(n)]))
+    )
+    pushes = builder.AddNamedSystem(
+        "pushes",
+        PushSource(
+            plant=plant,
+            pushes=[
+                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
+                for p in s.pushes
+            ],
+        ),
+    )
+    builder.Connect(plant.get_state_output_port(), idc.get_input_port_estimated_state())
+    builder.Connect(desired.get_output_port(), idc.get_input_port_desired_state())
+    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port())
+    builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
+    builder.Connect(
+        pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
+    )
+    diagram = builder.Build()
+    diagram._model_plant = model  # keep the controller's model alive with the diagram
+    return diagram, plant
+
+
+def _timed_run(diagram, plant, q0, duration: float, monitor=None) -> float:
+    """CPU seconds of one run of `diagram` from rest at q0."""
+    simulator = Simulator(diagram)
+    ctx = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    plant.SetPositions(ctx, q0)
+    plant.SetVelocities(ctx, np.zeros(plant.num_velocities()))
+    if monitor is not None:
+        simulator.set_monitor(monitor)
+    simulator.Initialize()
+    t0 = time.process_time()
+    simulator.AdvanceTo(duration)
+    return time.process_time() - t0
+
+
+class _TickTimer:
+    """A monitor that times the evaluation of the torque driving the plant, once per step."""
+
+    def __init__(self, port):
+        self.port = port
+        self.system = port.get_system()
+        self.times: list[float] = []
+
+    def __call__(self, root_context):
+        ctx = self.system.GetMyContextFromRoot(root_context)
+        t0 = time.perf_counter()
+        self.port.Eval(ctx)
+        self.times.append(time.perf_counter() - t0)
+        return EventStatus.Succeeded()
+
+
+@dataclasses.dataclass
+class CaseBench:
+    """The bench of one case; times in µs, CPU in s."""
+
+    scenario: str
+    duration_s: float
+    cpu_s: float
+    idc_cpu_s: float
+    cpu_ratio_vs_idc: float
+    tick_us_median: float
+    tick_us_p99: float
+    real_time_factor: float
+
+
+def bench_case(name: str, *, duration: float | None = None, repeats: int = 2) -> CaseBench:
+    """Bench one shipped case (or scenario file) against the C++ InverseDynamicsController."""
+    scenario = load_scenario(name)
+    if duration is not None:
+        scenario.duration = float(duration)
+    s = resolved(scenario)
+    q0 = np.asarray(s.q_initial)
+    q_hold = q0
+    if s.environment:  # hold where our run presses, so that both carry the same contact
+        _, log = simulate(s, figures=False, replay=False)
+        q_hold = log["q"][-1]
+    ours, idc = [], []
+    for _ in range(max(1, int(repeats))):
+        built = build_scenario(s)
+        ours.append(_timed_run(built.diagram, built.plant, q0, s.duration))
+        diagram, plant = idc_diagram(s, q_hold)
+        idc.append(_timed_run(diagram, plant, q0, s.duration))
+    built = build_scenario(s)
+    timer = _TickTimer(_actuation_source(built))
+    _timed_run(built.diagram, built.plant, q0, s.duration, timer)
+    ticks = np.asarray(timer.times[10:]) * 1e6
+    cpu, cpu_idc = min(ours), min(idc)
+    return CaseBench(
+        scenario=s.name,
+        duration_s=s.duration,
+        cpu_s=round(cpu, 3),
+        idc_cpu_s=round(cpu_idc, 3),
+        cpu_ratio_vs_idc=round(cpu / cpu_idc, 2),
+        tick_us_median=round(float(np.median(ticks)), 1),
+        tick_us_p99=round(float(np.percentile(ticks, 99)), 1),
+        real_time_factor=round(s.duration / cpu, 3),
+    )
+
+
+#: One-dimensional position rows for the levels bench, in order: (frame, axis).
+LEVEL_ROWS = (
+    ("flange", "x"),
+    ("flange", "y"),
+    ("flange", "z"),
+    ("wrist", "x"),
+    ("wrist", "y"),
+    ("lwr_4_link", "y"),
+)
+
+
+def levels_scenario(count: int) -> Scenario:
+    """Case III's robot and null space with `count` one-dimensional position levels (1..6)."""
+    if not 1 <= count <= len(LEVEL_ROWS):
+        raise ValueError(f"--levels: got {count}, expected 1..{len(LEVEL_ROWS)}")
+    s = load_scenario("case3")
+    s.name = f"levels_{count}"
+    s.pushes = []
+    s.levels = [
+        LevelConfig(
+            tasks=[TaskConfig(name=f"{frame}_{axis}", kind="position", frame=frame, axes=axis)]
+        )
+        for frame, axis in LEVEL_ROWS[:count]
+    ]
+    return s
+
+
+def tick_at_states(built: BuiltScenario, samples: int = 400, seed: int = 0) -> np.ndarray:
+    """Times [µs] of one controller tick — the torque driving the plant and the observer's
+    update — at seeded random states near q_initial (every evaluation starts cold)."""
+    ctx = built.diagram.CreateDefaultContext()
+    plant_ctx = built.plant.GetMyMutableContextFromRoot(ctx)
+    port = _actuation_source(built)
+    port_ctx = port.get_system().GetMyContextFromRoot(ctx)
+    obs = built.systems["observer"]
+    obs_ctx = obs.GetMyContextFromRoot(ctx)
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(built.scenario.q_initial)
+    times = []
+    for _ in range(samples):
+        x = np.r_[q0 + 0.05 * rng.standard_normal(q0.size), 0.2 * rng.standard_normal(q0.size)]
+        built.plant.SetPositionsAndVelocities(plant_ctx, x)
+        t0 = time.perf_counter()
+        port.Eval(port_ctx)
+        obs.EvalUniquePeriodicDiscreteUpdate(obs_ctx)
+        times.append(time.perf_counter() - t0)
+    return np.asarray(times[10:]) * 1e6
+
+
+def levels_benchmark(max_levels: int, samples: int = 400) -> dict:
+    """Tick median and p99 for 1..max_levels one-dimensional levels, and the cost per level
+    (least-squares slope of the medians)."""
+    rows = []
+    for count in range(1, max_levels + 1):
+        ticks = tick_at_states(build_scenario(levels_scenario(count)), samples)
+        rows.append(
+            {
+                "levels": count,
+                "tick_us_median": round(float(np.median(ticks)), 1),
+                "tick_us_p99": round(float(np.percentile(ticks, 99)), 1),
+            }
+        )
+    slope = 0.0
+    if len(rows) >= 2:
+        x = np.array([r["levels"] for r in rows], dtype=float)
+        y = np.array([r["tick_us_median"] for r in rows])
+        slope = float(np.polyfit(x, y, 1)[0])
+    return {"levels": rows, "us_per_level": round(slope, 1)}
+
+
+def format_case(b: CaseBench) -> str:
+    return (
+        f"{b.scenario}: cpu_ratio_vs_idc {b.cpu_ratio_vs_idc:.2f} ({b.cpu_s:.2f} s vs "
+        f"{b.idc_cpu_s:.2f} s CPU for {b.duration_s:g} s), tick median {b.tick_us_median:.0f} us, "
+        f"p99 {b.tick_us_p99:.0f} us, real-time factor {b.real_time_factor:.2f}"
+    )
+
+
+def write_json(path, data) -> None:
+    with open(path, "w") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")

@@ -1,0 +1,53 @@
+"""The bench measures what it says: both diagrams run the same scene, the ratio is theirs."""
+
+import numpy as np
+import pytest
+
+from drake_prioctl.bench import (
+    LEVEL_ROWS,
+    _actuation_source,
+    bench_case,
+    idc_diagram,
+    levels_scenario,
+    tick_at_states,
+)
+from drake_prioctl.builder import build_scenario
+from drake_prioctl.scenarios import load_scenario, resolved
+
+
+def test_idc_diagram_holds_its_configuration():
+    """Drake's C++ InverseDynamicsController with gains 900/60 holds q_hold on the same scene
+    (no pushes yet in the first 0.3 s of Case III): the reference the ratio is measured against."""
+    from pydrake.systems.analysis import Simulator
+
+    s = resolved(load_scenario("case3"))
+    q_hold = np.asarray(s.q_initial) + 0.01
+    diagram, plant = idc_diagram(s, q_hold)
+    sim = Simulator(diagram)
+    ctx = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    plant.SetPositions(ctx, s.q_initial)
+    sim.AdvanceTo(0.5)
+    assert np.abs(plant.GetPositions(ctx) - q_hold).max() < 1e-3
+
+
+def test_actuation_source_is_the_torque_sum():
+    """The tick is timed on the port that drives the plant's actuation."""
+    built = build_scenario(load_scenario("case3"))
+    port = _actuation_source(built)
+    assert port.get_system().get_name() in ("torque_sum", "torque_limiter")
+
+
+def test_bench_case_reports_a_ratio():
+    """A short bench of Case III gives positive CPU times, their ratio and a tick."""
+    b = bench_case("case3", duration=0.2, repeats=1)
+    assert b.cpu_s > 0 and b.idc_cpu_s > 0
+    assert b.cpu_ratio_vs_idc == pytest.approx(b.cpu_s / b.idc_cpu_s, rel=0.05)
+    assert 0 < b.tick_us_median <= b.tick_us_p99
+
+
+@pytest.mark.parametrize("count", [1, len(LEVEL_ROWS)])
+def test_levels_scenario_builds(count):
+    """The levels bench stacks 1..6 independent one-dimensional levels on the LWR."""
+    built = build_scenario(levels_scenario(count))
+    assert len([k for k in built.systems if k.startswith("level_")]) == count
+    assert np.all(np.isfinite(tick_at_states(built, samples=20)))
