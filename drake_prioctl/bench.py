@@ -30,12 +30,11 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_prioctl.builder import BuiltScenario, build_scenario
+from drake_prioctl.builder import BuiltScenario, add_pushes, build_scenario
 from drake_prioctl.models import add_robot, get_robot
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import LevelConfig, Scenario, TaskConfig, load_scenario, resolved
 from drake_prioctl.scene import add_scene, add_tool
-from drake_prioctl.systems.pushes import Push, PushSource
 
 IDC_KP = 900.0  # [1/s^2]
 IDC_KD = 60.0  # [1/s]
@@ -73,23 +72,10 @@ def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
     desired = builder.AddNamedSystem(
         "desired", ConstantVectorSource(np.concatenate([q_hold, np.zeros(n)]))
     )
-    pushes = builder.AddNamedSystem(
-        "pushes",
-        PushSource(
-            plant=plant,
-            pushes=[
-                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
-                for p in s.pushes
-            ],
-        ),
-    )
+    add_pushes(builder, plant, s)
     builder.Connect(plant.get_state_output_port(), idc.get_input_port_estimated_state())
     builder.Connect(desired.get_output_port(), idc.get_input_port_desired_state())
     builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port())
-    builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
-    builder.Connect(
-        pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
-    )
     diagram = builder.Build()
     diagram._model_plant = model  # keep the controller's model alive with the diagram
     return diagram, plant

@@ -231,6 +231,26 @@ class BuiltScenario:
     systems: dict[str, object]
 
 
+def add_pushes(builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario) -> PushSource:
+    """The scenario's pushes as a PushSource named "pushes", driving the plant's applied spatial
+    forces (the scenario is read as given: pass a resolved one)."""
+    pushes = builder.AddNamedSystem(
+        "pushes",
+        PushSource(
+            plant=plant,
+            pushes=[
+                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
+                for p in scenario.pushes
+            ],
+        ),
+    )
+    builder.Connect(
+        pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
+    )
+    builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
+    return pushes
+
+
 def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     """Scene, pushes and controller of `scenario` in one diagram; every error before simulating.
 
@@ -242,20 +262,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
         builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
     )
     systems = add_controller(builder, plant, s)
-    pushes = builder.AddNamedSystem(
-        "pushes",
-        PushSource(
-            plant=plant,
-            pushes=[
-                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
-                for p in s.pushes
-            ],
-        ),
-    )
-    builder.Connect(
-        pushes.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
-    )
-    builder.Connect(plant.get_state_output_port(), pushes.GetInputPort("state"))
+    pushes = add_pushes(builder, plant, s)
     systems["pushes"] = pushes
     systems["scene_graph"] = scene_graph
     if meshcat is not None:
@@ -340,6 +347,7 @@ def check_force_directions(built: BuiltScenario) -> None:
 
 __all__ = [
     "BuiltScenario",
+    "add_pushes",
     "add_controller",
     "build_scenario",
     "check_force_directions",
