@@ -11,6 +11,11 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder
 
+from drake_prioctl.baselines.common import refuse_force_tasks
+from drake_prioctl.baselines.impedance import CartesianImpedanceController
+from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
+from drake_prioctl.baselines.monitor import TaskErrorMonitor
+from drake_prioctl.baselines.operational_space import OperationalSpaceController
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.models import get_robot
 from drake_prioctl.scenarios import Scenario, finite_array, resolved
@@ -217,6 +222,66 @@ def add_controller(
     return systems
 
 
+def add_selected_controller(
+    builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
+) -> dict[str, object]:
+    """The scenario's `controller`: `add_controller` for "prioritized", else `add_baseline`."""
+    s = resolved(scenario)
+    if s.controller == "prioritized":
+        return add_controller(builder, plant, s)
+    return add_baseline(builder, plant, s)
+
+
+def make_baseline(plant: MultibodyPlant, scenario: Scenario, levels):
+    """The baseline system of `scenario.controller` (not "prioritized"), with its gains mapped
+    from the scenario's (equivalent stiffness, see the README and each class)."""
+    s = scenario
+    null = s.nullspace
+    posture = dict(q_desired=null.q_desired, stiffness=null.stiffness, damping=null.damping)
+    if s.controller in ("osc", "osc_strict"):
+        return OperationalSpaceController(
+            plant=plant, levels=levels, strict=s.controller == "osc_strict", **posture
+        )
+    if s.controller == "impedance":
+        return CartesianImpedanceController(
+            plant=plant, levels=levels, q_reference=s.q_initial, **posture
+        )
+    first = levels[0]
+    return JointPdInverseDynamics(
+        robot=s.robot,
+        tool=s.tool,
+        q_desired=s.nullspace.q_desired,
+        kp=float(np.mean(np.concatenate([t.kp for t in first]))),
+        kd=float(np.mean(np.concatenate([t.kd for t in first]))),
+    )
+
+
+def add_baseline(
+    builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
+) -> dict[str, object]:
+    """Wire the baseline `scenario.controller` to `plant`: "controller" reads the plant state and
+    drives its actuation with its one `generalized_force_commanded` port. One TaskErrorMonitor
+    per level, "task_error_i" in the diagram, is returned as "level_i" so runs log and measure
+    every controller alike. No observer: the baselines do not estimate the pushes.
+    """
+    s = resolved(scenario)
+    levels = make_tasks(plant, s)
+    refuse_force_tasks(s.controller, levels)
+    controller = builder.AddNamedSystem("controller", make_baseline(plant, s, levels))
+    systems: dict[str, object] = {"controller": controller}
+    for i, tasks in enumerate(levels):
+        monitor = builder.AddNamedSystem(
+            f"task_error_{i + 1}", TaskErrorMonitor(plant=plant, tasks=tasks)
+        )
+        builder.Connect(plant.get_state_output_port(), monitor.GetInputPort("state_estimated"))
+        systems[f"level_{i + 1}"] = monitor
+    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state_estimated"))
+    builder.Connect(
+        controller.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
+    )
+    return systems
+
+
 def _has_force(tasks) -> bool:
     return any(t.kind == "force" for t in tasks)
 
@@ -241,7 +306,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     plant, scene_graph, _ = add_scene(
         builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
     )
-    systems = add_controller(builder, plant, s)
+    systems = add_selected_controller(builder, plant, s)
     pushes = builder.AddNamedSystem(
         "pushes",
         PushSource(
@@ -340,10 +405,13 @@ def check_force_directions(built: BuiltScenario) -> None:
 
 __all__ = [
     "BuiltScenario",
+    "add_baseline",
     "add_controller",
+    "add_selected_controller",
     "build_scenario",
     "check_force_directions",
     "check_initial_contact",
     "check_reach",
+    "make_baseline",
     "make_tasks",
 ]

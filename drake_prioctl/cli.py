@@ -11,16 +11,19 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_prioctl.errors import PrioctlError
+from drake_prioctl.comparison import DISPLAY_UNITS
+from drake_prioctl.errors import ConfigError, PrioctlError
 
 DIAGRAM_DIR = Path(__file__).resolve().parent.parent / "diagrams"
-#: How task errors are printed: SI unit of metrics.json → (scale, printed unit).
-DISPLAY_UNITS = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}
 
 
 def _summary(metrics: dict) -> str:
+    controller = metrics.get("controller", "prioritized")
+    how = f"observer compensation {'on' if metrics['observer'] else 'off'}"
     lines = [
-        f"{metrics['scenario']}: observer compensation {'on' if metrics['observer'] else 'off'}, "
+        f"{metrics['scenario']}: "
+        + (how if controller == "prioritized" else f"controller {controller}")
+        + ", "
         f"{metrics['duration_s']:.2f} s simulated in {metrics['wall_s']:.1f} s "
         f"(real-time factor {metrics['real_time_factor']:.2f}, "
         f"controller tick {metrics['controller_tick_us_median']:.0f} us median)",
@@ -45,18 +48,20 @@ def _summary(metrics: dict) -> str:
         if t["kind"] == "orientation":
             lines.append(f"  {t['name']}: min eta {t['min_eta']:.5f}")
     o, ns, a = metrics["observer_estimate"], metrics["nullspace"], metrics["priority_audit"]
-    lines.append(
-        f"  observer estimate error: peak {o['peak_error']:.3f} Nm, rms {o['rms_error']:.3f} Nm "
-        f"(peak push torque {o['peak_true']:.2f} Nm)"
-    )
+    if o is not None:
+        lines.append(
+            f"  observer estimate error: peak {o['peak_error']:.3f} Nm, rms {o['rms_error']:.3f} "
+            f"Nm (peak push torque {o['peak_true']:.2f} Nm)"
+        )
     lines.append(
         f"  null space: peak deflection {ns['peak_joint_deflection']:.4f} rad, "
         f"final error {ns['final_joint_error']:.4f} rad"
     )
-    lines.append(
-        f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "
-        f"eq 14 residual {a['eq14_max_residual']:.1e}"
-    )
+    if a is not None:
+        lines.append(
+            f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "
+            f"eq 14 residual {a['eq14_max_residual']:.1e}"
+        )
     return "\n".join(lines)
 
 
@@ -92,7 +97,10 @@ def _scenario_from_args(args):
 
     scenario = load_scenario(args.scenario)
     scenario = for_robot(scenario, getattr(args, "robot", None))
-    return apply_overrides(scenario, [parse_assignment(a) for a in getattr(args, "set", [])])
+    scenario = apply_overrides(scenario, [parse_assignment(a) for a in getattr(args, "set", [])])
+    if getattr(args, "controller", None):
+        scenario.controller = args.controller
+    return scenario
 
 
 def _run_one(scenario, out: str, compensate, args):
@@ -130,11 +138,53 @@ def cmd_run(args) -> int:
     return 0
 
 
+def parse_controllers(text: str) -> list[str]:
+    """'prioritized,osc' → ['prioritized', 'osc']; unknown or repeated names are a ConfigError."""
+    from drake_prioctl.baselines import CONTROLLERS
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in CONTROLLERS]
+    if not names or bad or len(set(names)) != len(names):
+        raise ConfigError(
+            "--controllers", text, f"distinct names from {list(CONTROLLERS)}, comma-separated"
+        )
+    return names
+
+
+def compare_controllers(scenario, names: list[str], out: Path, args) -> int:
+    """Run each controller on the same scenario; print and write the table and the figure."""
+    from drake_prioctl.comparison import controller_table, format_table, plot_controllers
+    from drake_prioctl.run import prepare_output
+
+    for name in names:
+        prepare_output(out / name)
+    runs = {}
+    for name in names:
+        scenario.controller = name
+        runs[name] = _run_one(scenario, str(out / name), None, args)
+        print(_summary(runs[name][0]))
+    reference = "prioritized" if "prioritized" in names else names[0]
+    table = controller_table({n: m for n, (m, _) in runs.items()}, reference)
+    plot_controllers(runs, out / "compare_controllers.png")
+    (out / "compare.json").write_text(
+        json.dumps({"scenario": scenario.name, "reference": reference, "tasks": table}, indent=2)
+        + "\n"
+    )
+    print(format_table(scenario.name, table, reference))
+    print(f"wrote {out}/compare_controllers.png, {out}/compare.json and each run's folder")
+    return 0
+
+
 def cmd_compare(args) -> int:
     from drake_prioctl.figures import comparison_table, plot_tasks
     from drake_prioctl.run import prepare_output
 
     scenario = _scenario_from_args(args)
+    if args.controllers:
+        names = parse_controllers(args.controllers)
+        return compare_controllers(
+            scenario, names, Path(args.out or f"out/{scenario.name}_controllers"), args
+        )
     out = Path(args.out or f"out/{scenario.name}_compare")
     prepare_output(out / "observer")
     prepare_output(out / "no_observer")
@@ -305,13 +355,25 @@ def main(argv: list[str] | None = None) -> int:
         )
         p.add_argument("--robot", help="run on another robot the scenario maps (e.g. iiwa14)")
         p.add_argument("--meshcat", action="store_true", help="show the run live in Meshcat")
+        p.add_argument(
+            "--controller",
+            help="prioritized (default), osc, osc_strict, impedance or joint_pd_id",
+        )
 
     run = sub.add_parser("run", help="simulate a scenario: metrics, log, figures, replay.html")
     scenario_args(run)
     run.add_argument("--no-observer", action="store_true", help="switch the compensation off")
     run.set_defaults(func=cmd_run)
-    compare = sub.add_parser("compare", help="run with and without the observer, on one figure")
+    compare = sub.add_parser(
+        "compare",
+        help="run with and without the observer, or several controllers, on one figure",
+    )
     scenario_args(compare)
+    compare.add_argument(
+        "--controllers",
+        metavar="A,B,...",
+        help="compare these controllers instead, e.g. prioritized,osc,osc_strict",
+    )
     compare.set_defaults(func=cmd_compare)
     listing = sub.add_parser("list", help="the shipped scenarios")
     listing.set_defaults(func=cmd_list)

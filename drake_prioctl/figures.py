@@ -59,6 +59,8 @@ def _task_columns(metrics: dict) -> list[tuple[dict, slice]]:
 
 def _title(metrics: dict, what: str) -> str:
     observer = "observer on" if metrics["observer"] else "observer off"
+    if metrics.get("controller", "prioritized") != "prioritized":
+        observer = metrics["controller"]  # a baseline: no observer
     return f"{metrics['scenario']} ({metrics.get('robot', '')}, {observer}): {what}"
 
 
@@ -162,7 +164,8 @@ def plot_torques(metrics: dict, log: dict, path: Path) -> None:
     for j, ax in enumerate(axes):
         _shade(ax, metrics.get("intervals", []), label=j == 0)
         ax.plot(t, truth[:, j], color="0.3", lw=1.6, label="pushes Σ JᵀF (truth)")
-        ax.plot(t, r[:, j], color="tab:orange", lw=1.0, label="observer r (eq 21)")
+        if metrics.get("observer_estimate") is not None:  # none in a baseline's run
+            ax.plot(t, r[:, j], color="tab:orange", lw=1.0, label="observer r (eq 21)")
         ax.set_ylabel(f"joint {j + 1}\n[Nm]", fontsize=8)
         lo, hi = ax.get_ylim()  # at least ±0.1 Nm, so numerical noise is not blown up
         mid = 0.5 * (lo + hi)

@@ -78,12 +78,13 @@ class _Recorder:
             return p, system.GetMyContextFromRoot(root_context)
 
         self._root = root_context
-        self._torque = port(sys["torque_sum"])
-        self._residual = port(sys["observer"])
+        # A baseline ("controller") has no torque_sum, observer or hierarchy (add_baseline).
+        self._torque = port(sys["torque_sum"] if "torque_sum" in sys else sys["controller"])
+        self._residual = port(sys["observer"]) if "observer" in sys else None
         self._truth = port(sys["pushes"], "external_generalized_force")
         self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
         self._errors = [port(level, "task_error") for level in self.levels]
-        self._snapshot = port(sys["hierarchy"], "hierarchy")
+        self._snapshot = port(sys["hierarchy"], "hierarchy") if "hierarchy" in sys else None
         self._plant_ctx = self.plant.GetMyContextFromRoot(root_context)
         self._push_source = sys["pushes"]
         self._zeros = np.zeros(self.plant.num_velocities())
@@ -99,7 +100,7 @@ class _Recorder:
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x))):
             self.diverged = f"non-finite torque or state at t = {t:.3f} s"
             return EventStatus.Failed(self.diagram, self.diverged)
-        r = self._residual[0].Eval(self._residual[1])
+        r = self._residual[0].Eval(self._residual[1]) if self._residual else self._zeros
         # Σ JᵀF is zero between pushes: skip the port (and its Jacobians) then.
         active = self._push_source.active(t)
         tau_true = self._truth[0].Eval(self._truth[1]) if active else self._zeros
@@ -117,7 +118,7 @@ class _Recorder:
             self.errors[k].append(np.copy(error_port.Eval(ctx)))
         if self.progress is not None and self.count % 100 == 0:
             self.progress(t, self.duration, time.perf_counter() - self.wall0)
-        if self.count % self.audit_every == 0:
+        if self._snapshot is not None and self.count % self.audit_every == 0:
             snapshot = self._snapshot[0].Eval(self._snapshot[1])
             e13, e14 = priority_residuals(snapshot.hierarchy)
             self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
@@ -215,7 +216,8 @@ def compute_metrics(
     metrics: dict = {
         "scenario": s.name,
         "robot": s.robot,
-        "observer": bool(s.observer.compensate),
+        "controller": s.controller,
+        "observer": bool(s.observer.compensate) and s.controller == "prioritized",
         "observer_gain": s.observer.gain,
         "observer_discretisation": s.observer.discretisation,
         "duration_s": float(t[-1]) if t.size else 0.0,
@@ -239,13 +241,15 @@ def compute_metrics(
     ]
     if firsts:  # interval "I" of Fig 5: the approach to the surface
         metrics["intervals"].insert(0, {"label": "I", "start": 0.0, "end": min(firsts)})
-    est = np.linalg.norm(log["r"] - log["tau_true"], axis=1)
-    metrics["observer_estimate"] = {
-        "units": "Nm",
-        "peak_error": float(est.max()),
-        "rms_error": float(np.sqrt(np.mean(est**2))),
-        "peak_true": float(np.linalg.norm(log["tau_true"], axis=1).max()),
-    }
+    metrics["observer_estimate"] = None  # a baseline runs no observer
+    if "observer" in built.systems:
+        est = np.linalg.norm(log["r"] - log["tau_true"], axis=1)
+        metrics["observer_estimate"] = {
+            "units": "Nm",
+            "peak_error": float(est.max()),
+            "rms_error": float(np.sqrt(np.mean(est**2))),
+            "peak_true": float(np.linalg.norm(log["tau_true"], axis=1).max()),
+        }
     q_d = np.asarray(s.nullspace.q_desired)
     dq = np.abs(log["q"] - q_d).max(axis=1)
     per_push = []
@@ -271,7 +275,11 @@ def compute_metrics(
         "final_joint_error": float(dq[-1]),
         "per_push": per_push,
     }
-    metrics["priority_audit"] = {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
+    metrics["priority_audit"] = (
+        {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
+        if "hierarchy" in built.systems
+        else None  # a baseline has no hierarchy of eqs 6–15 to audit
+    )
     return metrics
 
 
@@ -296,6 +304,7 @@ def simulate(
     out_dir: str | Path | None = None,
     compensate: bool | None = None,
     duration: float | None = None,
+    controller: str | None = None,
     figures: bool = True,
     replay: bool = True,
     live: bool = False,
@@ -303,7 +312,8 @@ def simulate(
 ) -> tuple[dict, dict[str, np.ndarray]]:
     """Run `scenario`; return (metrics, log) and write metrics.json and log.npz to `out_dir`.
 
-    `compensate` and `duration` override the scenario's observer.compensate and duration. With
+    `compensate`, `duration` and `controller` override the scenario's observer.compensate,
+    duration and controller. With
     `out_dir` and `figures`, the paper-style PNGs of figures.py are written there too; with
     `out_dir` and `replay`, the run is recorded in Meshcat and saved as replay.html. `live` runs
     at real time in the Meshcat page (its URL is printed). `progress`, if given, is called with
@@ -314,6 +324,8 @@ def simulate(
         s.observer.compensate = bool(compensate)
     if duration is not None:
         s.duration = float(duration)
+    if controller is not None:
+        s.controller = controller
     s = resolved(s)
     out = prepare_output(out_dir)
     meshcat = None

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
+from drake_prioctl.baselines import CONTROLLERS
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import ROBOTS, get_robot
 from drake_prioctl.scene import TOOL_TIP_FRAME, BoxConfig, ToolConfig
@@ -157,6 +158,9 @@ class Scenario:
         robot_variants: how this scenario maps to other robots, by robot name: field paths
             (as for `--set`) with YAML values — frames, pushed bodies, targets, the panel. The
             scenario says it; nothing is guessed. See `for_robot`.
+        controller: "prioritized" (this package, the default) or a baseline run on the same
+            scene and pushes: "osc", "osc_strict", "impedance", "joint_pd_id" (see
+            `drake_prioctl.baselines`; none of them uses the observer).
     """
 
     name: str = ""
@@ -174,6 +178,7 @@ class Scenario:
     tool: ToolConfig = dataclasses.field(default_factory=ToolConfig)
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     robot_variants: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
+    controller: str = "prioritized"
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -274,6 +279,10 @@ def resolved(scenario: Scenario) -> Scenario:
         raise ConfigError(
             "observer.discretisation", s.observer.discretisation, f"one of {DISCRETISATIONS}"
         )
+    if s.controller not in CONTROLLERS:
+        close = difflib.get_close_matches(str(s.controller), CONTROLLERS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError("controller", s.controller, f"one of {list(CONTROLLERS)}{hint}")
     if s.hierarchy.method not in ("ott", "svd"):
         raise ConfigError("hierarchy.method", s.hierarchy.method, '"ott" or "svd"')
     if not (np.isfinite(s.hierarchy.damping) and s.hierarchy.damping >= 0):
