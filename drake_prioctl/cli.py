@@ -208,6 +208,31 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from drake_prioctl.sweep import load_sweep, run_sweep
+
+    sweep = load_sweep(args.sweep)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers", args.workers, "at least 1")
+    total = len(sweep.points())
+    print(
+        f"sweep {args.sweep}: {total} points ({total // len(sweep.controllers)} combinations x "
+        f"{len(sweep.controllers)} controllers) of {sweep.scenario.name}, into {args.out}/"
+    )
+    summary = run_sweep(sweep, args.out, scheduler=args.scheduler, workers=args.workers)
+    print(
+        f"{summary['run']} points run, {summary['skipped']} already in results.csv, "
+        f"{summary['errors']} errors"
+    )
+    if summary["run"]:
+        print(
+            f"{summary['points_per_minute']:.1f} points per minute on "
+            f"{summary.get('workers', '?')} workers ({summary['wall_s']:.1f} s)"
+        )
+    print(f"wrote {args.out}/results.csv" + "".join(f", {m}" for m in summary["maps"]))
+    return 0
+
+
 def cmd_list(args) -> int:
     from drake_prioctl.scenarios import load_scenario, scenario_names
 
@@ -375,6 +400,16 @@ def main(argv: list[str] | None = None) -> int:
         help="compare these controllers instead, e.g. prioritized,osc,osc_strict",
     )
     compare.set_defaults(func=cmd_compare)
+    sweep = sub.add_parser("sweep", help="run a grid of scenario variants on Dask")
+    sweep.add_argument("sweep", help="a SWEEP.yaml: scenario, grid, controllers, duration")
+    sweep.add_argument("--out", required=True, help="folder for results.csv and map_<task>.png")
+    sweep.add_argument(
+        "--scheduler", help="a running Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)"
+    )
+    sweep.add_argument(
+        "--workers", type=int, help="LocalCluster worker processes (default: one per core)"
+    )
+    sweep.set_defaults(func=cmd_sweep)
     listing = sub.add_parser("list", help="the shipped scenarios")
     listing.set_defaults(func=cmd_list)
     diagram = sub.add_parser("diagram", help="write diagrams/<scenario>.dot (and .svg)")
