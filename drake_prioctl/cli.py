@@ -180,6 +180,13 @@ def cmd_compare(args) -> int:
     from drake_prioctl.run import prepare_output
 
     scenario = _scenario_from_args(args)
+    if args.controller and not args.controllers and args.controller != "prioritized":
+        raise ConfigError(
+            "--controller",
+            args.controller,
+            "prioritized when comparing with and without the observer (the baselines have no "
+            "observer); to compare controllers use --controllers",
+        )
     if args.controllers:
         names = parse_controllers(args.controllers)
         return compare_controllers(

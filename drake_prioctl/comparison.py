@@ -36,23 +36,25 @@ def controller_table(runs: dict[str, dict], reference: str) -> list[dict]:
 
 
 def format_table(scenario: str, rows: list[dict], reference: str) -> str:
-    """The printed table: one column per controller, then each baseline's ratio."""
+    """The printed table: each controller's peak, then each other controller's ratio."""
     names = list(rows[0]["peak_error_during_pushes"]) if rows else []
     others = [n for n in names if n != reference]
+    peak_w = {n: max(12, len(n) + 2) for n in names}
+    ratio_w = {n: max(8, len(n) + 2) for n in others}
+    head = "".join(f"{n:>{peak_w[n]}}" for n in names)
     lines = [
-        f"{scenario}: peak task error during the pushes, and how many times {reference}'s",
-        f"  {'task':<12}{'level':>6}"
-        + "".join(f"{n:>14}" for n in names)
-        + "".join(f"{'x ' + n:>14}" for n in others),
+        f"{scenario}: peak task error during the pushes; ratio = controller / {reference}",
+        f"  {'':<18}{'peak':<{len(head)}}  ratio",
+        f"  {'task':<12}{'level':>6}{head}  " + "".join(f"{n:>{ratio_w[n]}}" for n in others),
     ]
     for row in rows:
         scale, unit = DISPLAY_UNITS[row["units"]]
-        peaks = row["peak_error_during_pushes"]
-        ratios = row["ratio_to_reference"]
+        peaks, ratios = row["peak_error_during_pushes"], row["ratio_to_reference"]
         lines.append(
             f"  {row['task']:<12}{row['level']:>6}"
-            + "".join(f"{peaks[n] * scale:>10.3f} {unit:<3}" for n in names)
-            + "".join(f"{ratios[n]:>13.1f}x" for n in others)
+            + "".join(f"{peaks[n] * scale:>{peak_w[n] - 3}.3f} {unit:<2}" for n in names)
+            + "  "
+            + "".join(f"{ratios[n]:>{ratio_w[n] - 1}.1f}x" for n in others)
         )
     return "\n".join(lines)
 

@@ -150,6 +150,11 @@ def run_point(scenario_yaml: str, assignments: list, controller: str, duration) 
     }
 
 
+def _warm_up() -> None:
+    """Import the simulation stack (Drake, about 1 s) on a worker."""
+    import drake_prioctl.run  # noqa: F401
+
+
 def read_results(path: Path, columns: list[str], n_keys: int) -> dict[tuple, dict]:
     """The rows of an earlier results.csv by point key (the last row of a key wins)."""
     if not path.is_file():
@@ -259,6 +264,7 @@ def run_sweep(
         client, cluster = make_client(scheduler, workers)
         try:
             summary["workers"] = len(client.scheduler_info()["workers"])
+            client.run(_warm_up)  # imports Drake on every worker before the clock starts
             scenario_yaml = yaml_dump_typed(sweep.scenario)
             bar = ProgressBar(len(todo), stream)
             futures = {}

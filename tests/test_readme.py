@@ -55,7 +55,22 @@ def test_command_line_block_runs(tmp_path):
             argv += ["--out", str(tmp_path / "diagrams")]
         elif command == "bench":
             argv += ["--duration", "0.1"]
+        elif command == "sweep":
+            argv = _short_sweep(argv, tmp_path / f"sweep{i}")
         assert main(argv) == 0, line
+
+
+def _short_sweep(argv: list[str], out: Path) -> list[str]:
+    """`sweep FILE --out DIR` cut to the first value of each grid axis, 0.1 s, one worker."""
+    from pydrake.common.yaml import yaml_dump, yaml_load
+
+    data = yaml_load(filename=str(ROOT / argv[1]))
+    data["grid"] = {path: values[:1] for path, values in data["grid"].items()}
+    data["duration"] = 0.1
+    out.mkdir(parents=True)
+    short = out / "sweep.yaml"
+    short.write_text(yaml_dump(data))
+    return ["sweep", str(short), "--out", str(out), "--workers", "1"]
 
 
 def test_scenario_block_runs(tmp_path):
