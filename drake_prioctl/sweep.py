@@ -134,19 +134,24 @@ def run_point(scenario_yaml: str, assignments: list, controller: str, duration) 
             scenario, duration=duration, controller=controller, figures=False, replay=False
         )
     except Exception as e:  # recorded in results.csv; the sweep goes on
-        return {
-            "status": "error",
-            "error": f"{type(e).__name__}: {e}".replace("\n", " "),
-            "tasks": {},
-            "point_wall_s": time.perf_counter() - t0,
-            "simulation_wall_s": 0.0,
-        }
+        return _error_result(e, time.perf_counter() - t0)
     return {
         "status": "ok",
         "error": "",
         "tasks": {t["name"]: t["peak_error_during_pushes"] for t in metrics["tasks"]},
         "point_wall_s": time.perf_counter() - t0,
         "simulation_wall_s": metrics["wall_s"],
+    }
+
+
+def _error_result(error: Exception, wall: float) -> dict:
+    """A point that failed, as run_point reports it."""
+    return {
+        "status": "error",
+        "error": f"{type(error).__name__}: {error}".replace("\n", " "),
+        "tasks": {},
+        "point_wall_s": wall,
+        "simulation_wall_s": 0.0,
     }
 
 
@@ -281,7 +286,10 @@ def run_sweep(
                     writer.writeheader()
                 for future in as_completed(futures):
                     combo, controller = futures[future]
-                    result = future.result()
+                    try:
+                        result = future.result()
+                    except Exception as e:  # the worker died or the task was lost
+                        result = _error_result(e, 0.0)
                     row = dict(zip(sweep.paths, (value_text(v) for v in combo), strict=True))
                     row.update(
                         controller=controller, status=result["status"], error=result["error"]
