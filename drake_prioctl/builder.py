@@ -107,7 +107,8 @@ def add_controller(
 
     Systems are added by name: "dynamics", "hierarchy", "level_1" … "level_{l-1}", "nullspace",
     "gravity_coriolis", "observer", "torque_sum"; the sum drives the plant's actuation input and
-    the observer reads the plant's net actuation. Returns the systems by name.
+    the observer reads the plant's net actuation. Returns the systems by name. This is always
+    the prioritized controller; `add_selected_controller` follows `scenario.controller`.
     """
     s = resolved(scenario)
     levels = make_tasks(plant, s)
