@@ -2,9 +2,10 @@
 
 Speed is quoted as a ratio measured in one process, so that it carries from one machine to
 another: the CPU time of a whole run of a case under our controller–observer, divided by the CPU
-time of the same plant, scene and pushes under Drake's C++ `InverseDynamicsController` (joint
-gains K_p = 900, K_d = 60, holding one configuration). The two runs alternate, `repeats` times,
-and the smallest time of each is kept (the least disturbed by the rest of the machine).
+time of the same plant, scene and pushes under Drake's C++ `InverseDynamicsController` (the
+`joint_pd_id` baseline with joint gains K_p = 900, K_d = 60, holding one configuration). The two
+runs alternate, `repeats` times, and the smallest time of each is kept (the least disturbed by
+the rest of the machine).
 
 - For a case with contact (Case I) the C++ controller holds the configuration where our run
   ends, pressing the panel, so that both runs carry the same contact.
@@ -24,17 +25,14 @@ import json
 import time
 
 import numpy as np
-from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder, EventStatus
-from pydrake.systems.primitives import ConstantVectorSource
 
+from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.builder import BuiltScenario, add_pushes, build_scenario
-from drake_prioctl.models import add_robot, get_robot
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import LevelConfig, Scenario, TaskConfig, load_scenario, resolved
-from drake_prioctl.scene import add_scene, add_tool
+from drake_prioctl.scene import add_scene
 
 IDC_KP = 900.0  # [1/s^2]
 IDC_KD = 60.0  # [1/s]
@@ -57,27 +55,16 @@ def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
     plant, _, _ = add_scene(
         builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
     )
-    model = MultibodyPlant(time_step=0.0)
-    instance = add_robot(model, s.robot)
-    if s.tool.enabled:
-        add_tool(model, model.GetFrameByName(get_robot(s.robot).flange_frame, instance), s.tool)
-    model.Finalize()
-    n = model.num_velocities()
     idc = builder.AddNamedSystem(
-        "idc",
-        InverseDynamicsController(
-            model, np.full(n, IDC_KP), np.zeros(n), np.full(n, IDC_KD), False
-        ),
-    )
-    desired = builder.AddNamedSystem(
-        "desired", ConstantVectorSource(np.concatenate([q_hold, np.zeros(n)]))
+        "controller",
+        JointPdInverseDynamics(robot=s.robot, tool=s.tool, q_desired=q_hold, kp=IDC_KP, kd=IDC_KD),
     )
     add_pushes(builder, plant, s)
-    builder.Connect(plant.get_state_output_port(), idc.get_input_port_estimated_state())
-    builder.Connect(desired.get_output_port(), idc.get_input_port_desired_state())
-    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port())
+    builder.Connect(plant.get_state_output_port(), idc.GetInputPort("state_estimated"))
+    builder.Connect(
+        idc.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
+    )
     diagram = builder.Build()
-    diagram._model_plant = model  # keep the controller's model alive with the diagram
     return diagram, plant
 
 
