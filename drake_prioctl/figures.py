@@ -1,12 +1,15 @@
 """Paper-style figures of a run, from its metrics.json and log.npz alone (matplotlib, PNG).
 
 - tasks.png: per level, each task's error — force in N (Fig 5 top), position in mm per axis
-  (Figs 5, 8, 12, 13), orientation as η and ε (Fig 11 top).
-- torques.png: the observer's estimate of the external torque per joint beside the ground truth
-  Σ JᵀF of the pushes (Fig 6 top vs middle).
-- force.png: the measured tip force components (Fig 6 bottom), when the run has a sensor.
-- joints.png: the joint trajectories (Fig 14 bottom).
-Push intervals are shaded and labelled A, B, … and the approach interval "I" (Fig 5).
+  (Figs 5, 8, 12, 13), orientation as 1 − η on a log axis and ε (Fig 11 top). A force task has a
+  second panel zoomed on the pushes, whose errors are far below the approach's.
+- torques.png: per joint, the observer's estimate of the external torque beside the ground truth
+  Σ JᵀF of the pushes (Fig 6 top vs middle), and on the right the estimate minus the truth.
+- force.png: the measured tip force components (Fig 6 bottom), when the run has a sensor, over the
+  whole run and zoomed on the pushes.
+- joints.png: q − q_d per joint, the null space's yielding (Fig 14 bottom).
+Push intervals are shaded and labelled A, B, … and the approach interval "I" (Fig 5). Legends
+and panel labels sit outside the axes, so they never hide data.
 """
 
 from pathlib import Path
@@ -17,15 +20,21 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 _AXIS_COLOURS = {"x": "tab:red", "y": "tab:green", "z": "tab:blue"}
+#: 1 − η below this is drawn at this value: the log axis needs a floor (η = 1 to rounding).
+ETA_FLOOR = 1e-16
 
 
-def _shade(ax, intervals, label: bool) -> None:
+def _shade(ax, intervals, label: bool, within: tuple[float, float]) -> None:
+    """Shade the intervals; with `label`, letter those whose middle is `within` the x range
+    shown (a letter beyond it would stretch the figure)."""
     for iv in intervals:
         colour = "0.85" if iv["label"] != "I" else "#dfe8f5"
         ax.axvspan(iv["start"], iv["end"], color=colour, zorder=0, lw=0)
-        if label:
+        middle = 0.5 * (iv["start"] + iv["end"])
+        if label and within[0] <= middle <= within[1]:
             ax.text(
                 0.5 * (iv["start"] + iv["end"]),
                 1.02,
@@ -38,12 +47,52 @@ def _shade(ax, intervals, label: bool) -> None:
             )
 
 
-def _save(fig, path: Path, title: str) -> None:
-    """Title, lay out, write the PNG and free the figure."""
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def _legend(ax, title: str | None = None, fontsize: int = 7) -> None:
+    """The legend (with the panel's label as its title) to the right of the axes."""
+    ax.legend(
+        fontsize=fontsize,
+        title=title,
+        title_fontsize=8,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        alignment="left",
+    )
+
+
+def _new_figure(rows: int, cols: int, height: float, width: float = 11.0, sharex=False):
+    return plt.subplots(
+        rows, cols, figsize=(width, height), sharex=sharex, squeeze=False, layout="constrained"
+    )
+
+
+def _save(fig: Figure, path: Path) -> None:
+    """Write the PNG and free the figure."""
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
+
+
+def push_window(metrics: dict, t: np.ndarray) -> tuple[float, float] | None:
+    """From the start of the first push to the end of the last, within the logged times `t`
+    (None when no push happens in them) [s]."""
+    pushes = [iv for iv in metrics.get("intervals", []) if iv["label"] != "I"]
+    a = min((iv["start"] for iv in pushes), default=np.inf)
+    b = min(max((iv["end"] for iv in pushes), default=-np.inf), float(t[-1]))
+    return (float(a), float(b)) if a < b else None
+
+
+def _zoom(ax, t: np.ndarray, window: tuple[float, float], margin: float = 0.05) -> None:
+    """x limited to `window`, y to the lines' values inside it."""
+    a, b = window
+    pad = margin * (b - a)
+    ax.set_xlim(a - pad, b + pad)
+    inside = (t >= a - pad) & (t <= b + pad)
+    values = [line.get_ydata()[inside] for line in ax.get_lines() if len(line.get_ydata())]
+    values = np.concatenate(values) if values else np.zeros(1)
+    lo, hi = float(values.min()), float(values.max())
+    half = max(0.55 * (hi - lo), 1e-3)
+    mid = 0.5 * (lo + hi)
+    ax.set_ylim(mid - half, mid + half)
 
 
 def _task_columns(metrics: dict) -> list[tuple[dict, slice]]:
@@ -62,20 +111,32 @@ def _title(metrics: dict, what: str) -> str:
     return f"{metrics['scenario']} ({metrics.get('robot', '')}, {observer}): {what}"
 
 
-def _task_rows(metrics: dict) -> list[tuple[dict, slice, str]]:
+def _task_rows(metrics: dict, window) -> list[tuple[dict, slice, str]]:
     rows = []
     for task, cols in _task_columns(metrics):
         if task["kind"] == "orientation":
             rows.append((task, cols, "eta"))
             rows.append((task, cols, "eps"))
+        elif task["kind"] == "force" and window is not None:
+            rows.append((task, cols, "force"))
+            rows.append((task, cols, "force_pushes"))
         else:
             rows.append((task, cols, task["kind"]))
     return rows
 
 
+def one_minus_eta(eps: np.ndarray) -> np.ndarray:
+    """1 − η from the vector part ε of the unit quaternion error (η ≥ 0), floored at ETA_FLOOR.
+
+    Computed as |ε|² / (1 + η), which keeps its digits where 1 − η itself would round to 0.
+    """
+    s2 = np.clip(np.sum(eps**2, axis=1), 0.0, 1.0)
+    return np.maximum(s2 / (1.0 + np.sqrt(1.0 - s2)), ETA_FLOOR)
+
+
 def _plot_task(ax, task, cols, what, t, err, style="-", label_suffix="") -> None:
     e = err[:, cols]
-    if what == "force":
+    if what in ("force", "force_pushes"):
         for j, axis in enumerate(task["axes"]):
             ax.plot(
                 t,
@@ -98,13 +159,8 @@ def _plot_task(ax, task, cols, what, t, err, style="-", label_suffix="") -> None
             )
         ax.set_ylabel("error [mm]")
     elif what == "eta":
-        eta = np.sqrt(np.clip(1.0 - np.sum(e**2, axis=1), 0.0, 1.0))
-        ax.plot(t, eta, style, color="k", lw=1.0, label=f"η{label_suffix}")
-        ax.set_ylabel("η [-]")
-        # Plain numbers from 0.999 (or lower) to 1: an offset axis is unreadable here.
-        low = min(0.999, float(eta.min()) - 1e-4, ax.get_ylim()[0])
-        ax.set_ylim(low, 1.0 + 0.05 * (1.0 - low))
-        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        ax.semilogy(t, one_minus_eta(e), style, color="k", lw=1.0, label=f"1 − η{label_suffix}")
+        ax.set_ylabel("1 − η [-]")
     else:
         for j, axis in enumerate("xyz"):
             ax.plot(
@@ -116,28 +172,31 @@ def _plot_task(ax, task, cols, what, t, err, style="-", label_suffix="") -> None
                 label=f"ε_{axis}{label_suffix}",
             )
         ax.set_ylabel("ε [-]")
-    kind = {"eta": "orientation η", "eps": "orientation ε"}.get(what, what)
-    ax.text(
-        0.01,
-        0.94,
-        f"level {task['level']}: {task['name']} ({kind})",
-        transform=ax.transAxes,
-        fontsize=9,
-        va="top",
-        ha="left",
-        bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9, "pad": 2},
-    )
 
 
-def plot_tasks(metrics: dict, log: dict, path: Path, other: tuple[dict, dict] | None = None):
-    """tasks.png; with `other` = (metrics, log) of a second run, both on the same axes (dashed)."""
-    rows = _task_rows(metrics)
+def _panel_label(task: dict, what: str) -> str:
+    kind = {
+        "eta": "orientation, 1 − η",
+        "eps": "orientation ε",
+        "force_pushes": "force, during the pushes",
+    }.get(what, what)
+    return f"level {task['level']}: {task['name']}\n({kind})"
+
+
+def tasks_figure(metrics: dict, log: dict, other: tuple[dict, dict] | None = None) -> Figure:
+    """The task errors; with `other` = (metrics, log) of a second run, both on the same axes."""
     t = log["t"]
-    fig, axes = plt.subplots(
-        len(rows), 1, figsize=(9, 1.9 * len(rows) + 0.8), sharex=True, squeeze=False
-    )
+    window = push_window(metrics, t)
+    rows = _task_rows(metrics, window)
+    fig, axes = _new_figure(len(rows), 1, 1.9 * len(rows) + 0.8)
     for ax, (task, cols, what) in zip(axes[:, 0], rows, strict=True):
-        _shade(ax, metrics.get("intervals", []), label=ax is axes[0, 0])
+        zoomed = what == "force_pushes"
+        _shade(
+            ax,
+            metrics.get("intervals", []),
+            label=ax is axes[0, 0] or zoomed,
+            within=window if zoomed else (t[0], t[-1]),
+        )
         err = log[f"error_level_{task['level']}"]
         on = " (observer on)" if metrics["observer"] else " (observer off)"
         _plot_task(ax, task, cols, what, t, err, "-", on if other else "")
@@ -147,70 +206,116 @@ def plot_tasks(metrics: dict, log: dict, path: Path, other: tuple[dict, dict] | 
             _plot_task(
                 ax, task, cols, what, log2["t"], log2[f"error_level_{task['level']}"], "--", off
             )
+        if what == "force_pushes":
+            _zoom(ax, t, window)
+        else:
+            ax.set_xlim(t[0], t[-1])
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right", ncol=2, framealpha=0.8)
+        _legend(ax, _panel_label(task, what))
     axes[-1, 0].set_xlabel("time [s]")
     what = "task errors" if other is None else "task errors, with and without the observer"
-    _save(fig, path, _title(metrics, what) if other is None else f"{metrics['scenario']}: {what}")
+    fig.suptitle(_title(metrics, what) if other is None else f"{metrics['scenario']}: {what}")
+    return fig
 
 
-def plot_torques(metrics: dict, log: dict, path: Path) -> None:
-    """torques.png: the estimate r per joint beside the ground truth Σ JᵀF."""
+def plot_tasks(metrics: dict, log: dict, path: Path, other: tuple[dict, dict] | None = None):
+    """tasks.png; with `other` = (metrics, log) of a second run, both on the same axes (dashed)."""
+    _save(tasks_figure(metrics, log, other), path)
+
+
+def torques_figure(metrics: dict, log: dict) -> Figure:
+    """Per joint: the estimate r beside the ground truth Σ JᵀF (left), r − Σ JᵀF (right)."""
     t, r, truth = log["t"], log["r"], log["tau_true"]
     n = r.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.2 * n + 1.0), sharex=True)
-    for j, ax in enumerate(axes):
-        _shade(ax, metrics.get("intervals", []), label=j == 0)
-        ax.plot(t, truth[:, j], color="0.3", lw=1.6, label="pushes Σ JᵀF (truth)")
-        ax.plot(t, r[:, j], color="tab:orange", lw=1.0, label="observer r (eq 21)")
-        ax.set_ylabel(f"joint {j + 1}\n[Nm]", fontsize=8)
-        lo, hi = ax.get_ylim()  # at least ±0.1 Nm, so numerical noise is not blown up
-        mid = 0.5 * (lo + hi)
-        ax.set_ylim(min(lo, mid - 0.1), max(hi, mid + 0.1))
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="upper right", ncol=2)
-    axes[-1].set_xlabel("time [s]")
-    _save(fig, path, _title(metrics, "external torque, estimate and ground truth"))
+    fig, axes = _new_figure(n, 2, 1.2 * n + 1.6, width=12.0, sharex=True)
+    for j in range(n):
+        left, right = axes[j]
+        for ax in (left, right):
+            _shade(ax, metrics.get("intervals", []), label=j == 0, within=(t[0], t[-1]))
+            ax.grid(alpha=0.3)
+        left.plot(t, truth[:, j], color="0.3", lw=1.6, label="pushes Σ JᵀF (truth)")
+        left.plot(t, r[:, j], color="tab:orange", lw=1.0, label="observer r (eq 21)")
+        right.plot(t, r[:, j] - truth[:, j], color="tab:purple", lw=1.0, label="r − Σ JᵀF")
+        left.set_ylabel(f"joint {j + 1}\n[Nm]", fontsize=8)
+        # At least ±0.1 Nm and ±0.01 Nm, so that numerical noise is not blown up.
+        for ax, least in ((left, 0.1), (right, 0.01)):
+            lo, hi = ax.get_ylim()
+            mid = 0.5 * (lo + hi)
+            ax.set_ylim(min(lo, mid - least), max(hi, mid + least))
+    axes[0, 0].set_xlim(t[0], t[-1])
+    axes[0, 0].set_title("estimate and truth", fontsize=9, loc="left", pad=14)
+    axes[0, 1].set_title("estimate − truth", fontsize=9, loc="left", pad=14)
+    handles = [line for ax in axes[0] for line in ax.get_lines()]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.suptitle(_title(metrics, "external torque, estimate and ground truth"))
+    return fig
 
 
-def plot_force(metrics: dict, log: dict, path: Path) -> None:
-    """force.png: the measured force of the tool on the environment, per world axis."""
+def force_figure(metrics: dict, log: dict) -> Figure:
+    """The measured tip force per world axis; a second axis zoomed on the pushes."""
     t, f = log["t"], log["force"]
-    fig, ax = plt.subplots(figsize=(9, 3.2))
-    _shade(ax, metrics.get("intervals", []), label=True)
-    for j, axis in enumerate("xyz"):
-        ax.plot(t, f[:, j], color=_AXIS_COLOURS[axis], lw=1.0, label=f"f_{axis}")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("measured force [N]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right", ncol=3)
-    _save(fig, path, _title(metrics, "tip force f_f (F/T sensor)"))
+    window = push_window(metrics, t)
+    panels = 1 if window is None else 2
+    fig, axes = _new_figure(panels, 1, 3.0 * panels + 0.6)
+    for k, ax in enumerate(axes[:, 0]):
+        _shade(ax, metrics.get("intervals", []), label=True, within=window if k else (t[0], t[-1]))
+        # The zoom shows the change since the first push began: the pushes' tenths of a newton
+        # beside a set point of several.
+        at = 0 if k == 0 else int(np.searchsorted(t, window[0]))
+        f0 = np.zeros(3) if k == 0 else f[at]
+        for j, axis in enumerate("xyz"):
+            label = f"f_{axis}" if k == 0 else f"Δf_{axis} (from {f0[j]:+.2f} N)"
+            ax.plot(t, f[:, j] - f0[j], color=_AXIS_COLOURS[axis], lw=1.0, label=label)
+        ax.set_ylabel("measured force [N]" if k == 0 else f"f − f(t = {t[at]:.2f} s) [N]")
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+        if k == 0:
+            ax.set_xlim(t[0], t[-1])
+            _legend(ax, "whole run", fontsize=8)
+        else:
+            _zoom(ax, t, window)
+            _legend(ax, "during the pushes", fontsize=8)
+    fig.suptitle(_title(metrics, "tip force f_f (F/T sensor)"))
+    return fig
 
 
-def plot_joints(metrics: dict, log: dict, path: Path) -> None:
-    """joints.png: the joint trajectories, in degrees."""
+def joints_figure(metrics: dict, log: dict) -> Figure:
+    """q − q_d per joint in degrees: how far the null space yields and whether it comes back."""
     t, q = log["t"], log["q"]
-    fig, ax = plt.subplots(figsize=(9, 3.6))
-    _shade(ax, metrics.get("intervals", []), label=True)
+    q_d = np.asarray(metrics["nullspace"].get("q_desired", q[0]))
+    fig, axes = _new_figure(1, 1, 3.6)
+    ax = axes[0, 0]
+    _shade(ax, metrics.get("intervals", []), label=True, within=(t[0], t[-1]))
     for j in range(q.shape[1]):
-        ax.plot(t, np.degrees(q[:, j]), lw=1.0, label=f"q{j + 1}")
+        ax.plot(t, np.degrees(q[:, j] - q_d[j]), lw=1.0, label=f"q{j + 1} − q_d{j + 1}")
+    ax.set_xlim(t[0], t[-1])
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("joint angle [deg]")
+    ax.set_ylabel("q − q_d [deg]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    _save(fig, path, _title(metrics, "joint trajectories"))
+    _legend(ax)
+    fig.suptitle(_title(metrics, "joint deflection from q_d (null space)"))
+    return fig
+
+
+FIGURES = {
+    "tasks.png": tasks_figure,
+    "torques.png": torques_figure,
+    "joints.png": joints_figure,
+    "force.png": force_figure,
+}
 
 
 def write_figures(metrics: dict, log: dict, out_dir: Path) -> list[Path]:
-    """Every figure of one run into out_dir; returns the paths."""
+    """Every figure of one run into out_dir (force.png when the run has a sensor); the paths."""
     out_dir = Path(out_dir)
-    paths = [out_dir / "tasks.png", out_dir / "torques.png", out_dir / "joints.png"]
-    plot_tasks(metrics, log, paths[0])
-    plot_torques(metrics, log, paths[1])
-    plot_joints(metrics, log, paths[2])
-    if "force" in log:
-        paths.append(out_dir / "force.png")
-        plot_force(metrics, log, paths[-1])
+    paths = []
+    for name, make in FIGURES.items():
+        if name == "force.png" and "force" not in log:
+            continue
+        paths.append(out_dir / name)
+        _save(make(metrics, log), paths[-1])
     return paths
 
 

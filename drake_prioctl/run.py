@@ -267,6 +267,7 @@ def compute_metrics(
         )
     metrics["nullspace"] = {
         "units": "rad",
+        "q_desired": [float(v) for v in q_d],
         "peak_joint_deflection": float(dq.max()),
         "final_joint_error": float(dq[-1]),
         "per_push": per_push,

@@ -31,10 +31,12 @@ class ForceTorqueSensor(LeafSystem):
     Also output, for the observer (eq 21), the generalized force J_fᵀ f_f with J_f the spatial
     Jacobian of the tip centre.
 
-    Timing: the reaction forces are those of the step just taken. Without filtering the outputs
-    are direct functions of them; with `cutoff_hz` > 0 a first-order low-pass filter runs in the
-    periodic update (which sees the step just taken), and the outputs read its state. Noise, when
-    asked for, is a deterministic function of the tick (seeded), so runs repeat.
+    Timing: the reaction forces are those of the step just taken; before the first step (t = 0)
+    Drake reports zero, and the sensor reads zero rather than the tool's weight alone. Without
+    filtering the outputs are direct functions of them; with `cutoff_hz` > 0 a first-order
+    low-pass filter runs in the periodic update (which sees the step just taken), and the outputs
+    read its state. Noise, when asked for, is a deterministic function of the tick (seeded), so
+    runs repeat.
 
     .. pydrake_system::
 
@@ -128,8 +130,12 @@ class ForceTorqueSensor(LeafSystem):
     def raw_wrench(self, context: Context) -> np.ndarray:
         """f_f at the tip centre in world, [τ (3), f (3)], before noise and filter."""
         plant, ctx = self._plant, self._ctx
-        plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
         F = self._reaction_input.Eval(context)[self._joint_index]
+        if not (np.any(F.rotational()) or np.any(F.translational())):
+            # The weld always carries the tool's weight, so an exactly zero reaction means no
+            # step has been taken yet (Drake reports zeros before the first): no reading.
+            return np.zeros(6)
+        plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
         X_WT = self._tool.body_frame().CalcPoseInWorld(ctx)  # the tool frame is Jc
         R_WT = X_WT.rotation().matrix()
         p_W_com = R_WT @ self._com_T  # flange origin = tool origin → COM, in world
