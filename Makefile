@@ -17,9 +17,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/drake-prioctl compare case1 --out out/case1
 
+# Tests marked slow (long simulations, the wheel install) run only when CI is set, as in .ci/run.
 test: $(STAMP)
 	$(BIN)/ruff check drake_prioctl tests
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(if $(CI),,-m "not slow")
 
 bench: $(STAMP)
 	$(BIN)/drake-prioctl bench

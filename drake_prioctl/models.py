@@ -1,13 +1,16 @@
 """The two robot models (KUKA LWR 4+ and KUKA LBR iiwa 14) and how to add them to a plant.
 
 The SDF files live in ``<repo>/models`` next to a ``package.xml`` naming the package
-``drake_prioctl``, so ``package://drake_prioctl/<robot>.sdf`` resolves without network access.
+``drake_prioctl``, so ``package://drake_prioctl/<robot>.sdf`` resolves without network access. A
+wheel carries that folder as the package data ``drake_prioctl/robot_models`` (pyproject.toml maps
+it), found with importlib.resources; a checkout (``pip install -e .``) reads ``<repo>/models``.
 Both models leave their base link free; :func:`add_robot` welds it to the world.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import pathlib
 
@@ -62,18 +65,20 @@ PAPER_Q: tuple[float, ...] = (0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi 
 
 
 def models_dir() -> pathlib.Path:
-    """Return ``<repo>/models``, the directory holding ``package.xml`` and the SDF files.
+    """Return the directory holding ``package.xml`` and the SDF files.
 
-    The models live at the top of the repository, beside the package, so the project is used
-    from a checkout (``pip install -e .``, as the Makefile does).
+    Installed from a wheel: the package data ``drake_prioctl/robot_models``. From a checkout
+    (``pip install -e .``, as the Makefile does): ``<repo>/models``, beside the package.
     """
-    path = pathlib.Path(__file__).resolve().parent.parent / "models"
-    if not (path / "package.xml").is_file():
-        raise PrioctlError(
-            f"models/ not found at {path}: install drake_prioctl from a checkout with "
-            "`pip install -e .` (what `make demo` and `make test` do)"
-        )
-    return path
+    installed = pathlib.Path(str(importlib.resources.files("drake_prioctl") / "robot_models"))
+    checkout = pathlib.Path(__file__).resolve().parent.parent / "models"
+    for path in (installed, checkout):
+        if (path / "package.xml").is_file():
+            return path
+    raise PrioctlError(
+        f"the robot models are missing: neither {installed} (an installed wheel) nor {checkout} "
+        "(a checkout) holds package.xml; reinstall drake_prioctl"
+    )
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:

@@ -1,0 +1,109 @@
+"""A built wheel carries the models and scenarios, and runs outside the checkout."""
+
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """The project's wheel, built as `pip wheel .` does (setuptools' warnings captured)."""
+    out = tmp_path_factory.mktemp("wheel")
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-v", "-w", str(out), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert build.returncode == 0, build.stderr[-3000:]
+    warnings = [
+        line
+        for line in (build.stdout + build.stderr).splitlines()
+        if "Warning" in line and "byte-compiling" not in line and "is ignored" not in line
+    ]
+    assert not warnings, warnings
+    (path,) = out.glob("drake_prioctl-*.whl")
+    return path
+
+
+def test_wheel_holds_the_models_and_scenarios(wheel):
+    """The wheel has both robot models with their package.xml, and every shipped scenario."""
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for model in sorted((ROOT / "models").iterdir()):
+        assert f"drake_prioctl/robot_models/{model.name}" in names
+    for scenario in sorted((ROOT / "drake_prioctl" / "scenarios").glob("*.yaml")):
+        assert f"drake_prioctl/scenarios/{scenario.name}" in names
+
+
+def _venv(path: Path, *, system_deps: bool) -> Path:
+    """A fresh venv; with `system_deps`, this interpreter's packages are visible behind it."""
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(path)], check=True)
+    python = path / "bin" / "python"
+    if system_deps:
+        site = subprocess.run(
+            [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        Path(site, "outer_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    return python
+
+
+def _install_and_run(wheel: Path, tmp_path: Path, *, deps: bool) -> None:
+    python = _venv(tmp_path / "venv", system_deps=not deps)
+    install = subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet"]
+        + ([] if deps else ["--no-deps"])
+        + [str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert install.returncode == 0, install.stderr[-3000:]
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    run = subprocess.run(
+        [str(tmp_path / "venv" / "bin" / "drake-prioctl"), "run", "case3", "--duration", "0.5"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    (metrics_path,) = work.glob("out/**/metrics.json")
+    metrics = json.loads(metrics_path.read_text())
+    assert metrics["duration_s"] > 0.49
+    where = subprocess.run(
+        [str(python), "-c", "import drake_prioctl.models as m; print(m.__file__, m.models_dir())"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+    ).stdout
+    assert str(ROOT) not in where, where  # the installed copy, not the checkout
+
+
+def test_wheel_runs_outside_the_checkout(wheel, tmp_path):
+    """The wheel, installed alone into a fresh venv that sees this one's dependencies, runs
+    `drake-prioctl run case3 --duration 0.5` in a folder outside the checkout."""
+    _install_and_run(wheel, tmp_path, deps=False)
+
+
+@pytest.mark.slow
+def test_wheel_installs_with_its_dependencies(wheel, tmp_path):
+    """The wheel and its dependencies install into a fresh venv (from pip's cache when warm),
+    and `drake-prioctl run case3 --duration 0.5` runs outside the checkout."""
+    subprocess.run([sys.executable, "-m", "venv", str(tmp_path / "venv")], check=True)
+    _install_and_run(wheel, tmp_path, deps=True)
