@@ -229,12 +229,15 @@ class BuiltScenario:
     diagram: Diagram
     plant: MultibodyPlant
     systems: dict[str, object]
+    meshcat: object | None = None  # the Meshcat it draws in, if any
 
 
 def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     """Scene, pushes and controller of `scenario` in one diagram; every error before simulating.
 
-    With `meshcat`, the diagram also draws the robot, the contact forces and the pushes there.
+    With `meshcat` (a Meshcat, or a function that starts one, called only once the scenario
+    has passed the checks that need no diagram), the diagram also draws the robot, the contact
+    forces and the pushes there; it is `built.meshcat`.
     """
     s = resolved(scenario)
     builder = DiagramBuilder()
@@ -261,10 +264,11 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     if meshcat is not None:
         from drake_prioctl.visualization import add_visualization
 
+        meshcat = meshcat() if callable(meshcat) else meshcat
         systems.update(add_visualization(builder, {**systems, "plant": plant}, meshcat))
     diagram = builder.Build()
     diagram.set_name(s.name or "scenario")
-    built = BuiltScenario(s, diagram, plant, systems)
+    built = BuiltScenario(s, diagram, plant, systems, meshcat)
     check_initial_contact(built)
     check_force_directions(built)
     return built

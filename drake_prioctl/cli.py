@@ -1,7 +1,9 @@
 """The drake-prioctl command: run a scenario, export its diagram, benchmark the controller."""
 
 import argparse
+import hashlib
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -11,9 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_prioctl import __version__
 from drake_prioctl.errors import PrioctlError
 
-DIAGRAM_DIR = Path(__file__).resolve().parent.parent / "diagrams"
+_CHECKOUT = Path(__file__).resolve().parent.parent
+#: The checkout's diagrams/ (committed); from an installed wheel, ./diagrams.
+DIAGRAM_DIR = (
+    _CHECKOUT / "diagrams" if (_CHECKOUT / "pyproject.toml").is_file() else Path("diagrams")
+)
 #: How task errors are printed: SI unit of metrics.json → (scale, printed unit).
 DISPLAY_UNITS = {"m": (1e3, "mm"), "rad": (180 / np.pi, "deg"), "N": (1.0, "N")}
 
@@ -95,7 +102,22 @@ def _scenario_from_args(args):
     return apply_overrides(scenario, [parse_assignment(a) for a in getattr(args, "set", [])])
 
 
-def _run_one(scenario, out: str, compensate, args):
+def scenario_folder(name: str, robot: str | None, assignments: list[str]) -> Path:
+    """The default output folder of a scenario as the command line changed it.
+
+    out/<scenario>[_<robot>][_set-<hash of the --set assignments>]/: `compare` writes there
+    (compare_tasks.png, compare.json) and into its observer/ and no_observer/ subfolders, and
+    `run` writes into the subfolder of its observer setting — so a run and a compare of the same
+    scenario, robot and overrides share one folder and never land in another's.
+    """
+    folder = name + (f"_{robot}" if robot else "")
+    if assignments:
+        digest = hashlib.sha1("\n".join(assignments).encode()).hexdigest()[:8]
+        folder += f"_set-{digest}"
+    return Path("out") / folder
+
+
+def _run_one(scenario, out: Path, compensate, args):
     from drake_prioctl.run import simulate
 
     progress = Progress()
@@ -105,28 +127,45 @@ def _run_one(scenario, out: str, compensate, args):
             out_dir=out,
             compensate=compensate,
             duration=args.duration,
-            live=getattr(args, "meshcat", False),
+            live=args.meshcat,
             progress=progress,
+            overrides=args.set,
         )
     finally:
         progress.close()
     return metrics, log
 
 
+def _keep_serving(args) -> None:
+    """With --meshcat, keep the page alive until Ctrl-C, unless --no-wait."""
+    if not args.meshcat or args.no_wait:
+        return
+    from drake_prioctl.visualization import shared_meshcat
+
+    url = shared_meshcat().web_url()
+    print(f"Meshcat still serving at {url}; press Ctrl-C to quit", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+
+
 def cmd_run(args) -> int:
     from drake_prioctl.run import prepare_output
 
     scenario = _scenario_from_args(args)
-    robot = f"_{args.robot}" if args.robot else ""
-    out = args.out or f"out/{scenario.name}{robot}{'_no_observer' if args.no_observer else ''}"
+    base = scenario_folder(scenario.name, args.robot, args.set)
+    out = Path(args.out) if args.out else base / ("no_observer" if args.no_observer else "observer")
     prepare_output(out)
     metrics, _ = _run_one(scenario, out, False if args.no_observer else None, args)
     print(_summary(metrics))
     print(
-        f"wrote {out}/: metrics.json, log.npz, tasks.png, torques.png, joints.png"
+        f"wrote {out}/: metrics.json, scenario.yaml, log.npz, tasks.png, torques.png, joints.png"
         + (", force.png" if any(t["kind"] == "force" for t in metrics["tasks"]) else "")
         + ", replay.html"
     )
+    _keep_serving(args)
     return 0
 
 
@@ -135,7 +174,7 @@ def cmd_compare(args) -> int:
     from drake_prioctl.run import prepare_output
 
     scenario = _scenario_from_args(args)
-    out = Path(args.out or f"out/{scenario.name}_compare")
+    out = Path(args.out) if args.out else scenario_folder(scenario.name, args.robot, args.set)
     prepare_output(out / "observer")
     prepare_output(out / "no_observer")
     on, log_on = _run_one(scenario, str(out / "observer"), True, args)
@@ -155,6 +194,7 @@ def cmd_compare(args) -> int:
             f"{row['ratio']:>8.1f}x"
         )
     print(f"wrote {out}/compare_tasks.png, {out}/compare.json and both runs' folders")
+    _keep_serving(args)
     return 0
 
 
@@ -290,11 +330,15 @@ def main(argv: list[str] | None = None) -> int:
         prog="drake-prioctl",
         description="Prioritized, observer-compensated, null-space-compliant control on Drake.",
     )
+    parser.add_argument("--version", action="version", version=f"drake-prioctl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_args(p):
         p.add_argument("scenario", help="a shipped scenario (see `list`) or a scenario .yaml file")
-        p.add_argument("--out", help="output folder (default out/<scenario>...)")
+        p.add_argument(
+            "--out",
+            help="output folder (default out/<scenario>[_<robot>][_set-<hash>]/, see README)",
+        )
         p.add_argument("--duration", type=float, help="override the simulated time [s]")
         p.add_argument(
             "--set",
@@ -305,6 +349,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         p.add_argument("--robot", help="run on another robot the scenario maps (e.g. iiwa14)")
         p.add_argument("--meshcat", action="store_true", help="show the run live in Meshcat")
+        p.add_argument(
+            "--no-wait",
+            action="store_true",
+            help="with --meshcat, exit when the run ends (default: serve until Ctrl-C)",
+        )
 
     run = sub.add_parser("run", help="simulate a scenario: metrics, log, figures, replay.html")
     scenario_args(run)
@@ -316,9 +365,11 @@ def main(argv: list[str] | None = None) -> int:
     listing = sub.add_parser("list", help="the shipped scenarios")
     listing.set_defaults(func=cmd_list)
     diagram = sub.add_parser("diagram", help="write diagrams/<scenario>.dot (and .svg)")
-    diagram.add_argument("scenario", nargs="?")
+    diagram.add_argument(
+        "scenario", nargs="?", help="a shipped scenario (see `list`) or a scenario .yaml file"
+    )
     diagram.add_argument("--all", action="store_true", help="every shipped scenario")
-    diagram.add_argument("--out", help="folder (default diagrams/)")
+    diagram.add_argument("--out", help="folder (default: the checkout's diagrams/)")
     diagram.set_defaults(func=cmd_diagram)
     bench = sub.add_parser("bench", help="print the controller tick and the real-time factor")
     bench.add_argument("scenario", nargs="*", help="scenarios (default: every shipped one)")
@@ -326,10 +377,19 @@ def main(argv: list[str] | None = None) -> int:
     bench.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's final flush
+        return code
     except PrioctlError as e:
         print(f"drake-prioctl: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: the outputs written so far are kept
+        print("\ndrake-prioctl: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `drake-prioctl list | head -1`: the reader has gone
+        # Point stdout at /dev/null so that the interpreter's final flush does not fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

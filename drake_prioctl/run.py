@@ -2,10 +2,13 @@
 
 import copy
 import json
+import logging
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
@@ -301,14 +304,21 @@ def simulate(
     replay: bool = True,
     live: bool = False,
     progress=None,
+    overrides: Sequence[str] = (),
 ) -> tuple[dict, dict[str, np.ndarray]]:
-    """Run `scenario`; return (metrics, log) and write metrics.json and log.npz to `out_dir`.
+    """Run `scenario`; return (metrics, log) and write metrics.json, log.npz and scenario.yaml
+    (the resolved scenario as run) to `out_dir`.
 
     `compensate` and `duration` override the scenario's observer.compensate and duration. With
     `out_dir` and `figures`, the paper-style PNGs of figures.py are written there too; with
     `out_dir` and `replay`, the run is recorded in Meshcat and saved as replay.html. `live` runs
-    at real time in the Meshcat page (its URL is printed). `progress`, if given, is called with
-    (simulated time, duration, wall seconds) about ten times a simulated second.
+    at real time in the Meshcat page (its URL is printed). Meshcat is started only for these,
+    once the scenario is validated, and quietly unless `live`. `progress`, if given, is called
+    with (simulated time, duration, wall seconds) about ten times a simulated second.
+    `overrides` (the `--set` assignments that made `scenario`) are recorded in metrics.json.
+
+    On Ctrl-C (KeyboardInterrupt) the outputs of the part simulated so far are written, with
+    "interrupted": true in metrics.json, and the KeyboardInterrupt is raised again.
     """
     s = copy.deepcopy(scenario)
     if compensate is not None:
@@ -317,18 +327,10 @@ def simulate(
         s.duration = float(duration)
     s = resolved(s)
     out = prepare_output(out_dir)
-    meshcat = None
-    if (out is not None and replay) or live:
-        from drake_prioctl.visualization import shared_meshcat
-
-        meshcat = shared_meshcat()
-        meshcat.Delete()
-        meshcat.DeleteRecording()
-        # A view of the whole arm and its work space, from the front right, a little above.
-        meshcat.SetCameraPose(camera_in_world=[0.75, -1.05, 0.75], target_in_world=[-0.1, 0.0, 0.4])
-        if live:
-            print(f"Meshcat: {meshcat.web_url()}")
+    record = out is not None and replay
+    meshcat = (lambda: _start_meshcat(live)) if (record or live) else None
     built = build_scenario(s, meshcat=meshcat)
+    meshcat = built.meshcat
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
     plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
@@ -338,28 +340,61 @@ def simulate(
     simulator.set_monitor(recorder)
     if live:
         simulator.set_target_realtime_rate(1.0)
-    if meshcat is not None and out is not None and replay:
+    if record:
         meshcat.StartRecording(frames_per_second=32.0)
     simulator.Initialize()
     wall0 = time.perf_counter()
+    interrupted = False
     try:
         simulator.AdvanceTo(s.duration)
+    except KeyboardInterrupt:
+        interrupted = True
     except RuntimeError as e:
         if recorder.diverged:
             raise SimulationDiverged(recorder.diverged) from e
         raise
     wall = time.perf_counter() - wall0
-    if meshcat is not None and out is not None and replay:
+    if record:
         meshcat.StopRecording()
         meshcat.PublishRecording()
         (out / "replay.html").write_text(meshcat.StaticHtml())
     log = recorder.arrays()
+    if not log["t"].size:  # interrupted before the first tick: nothing to measure
+        raise KeyboardInterrupt
     metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
+    metrics["interrupted"] = interrupted
+    metrics["overrides"] = list(overrides)
     if out is not None:
+        metrics["scenario_file"] = "scenario.yaml"
+        (out / "scenario.yaml").write_text(yaml_dump_typed(s))
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         np.savez_compressed(out / "log.npz", **log)
-        if figures:
+        if figures and log["t"].size > 1:
             from drake_prioctl.figures import write_figures
 
             write_figures(metrics, log, out)
+    if interrupted:
+        raise KeyboardInterrupt
     return metrics, log
+
+
+def _start_meshcat(live: bool):
+    """The process's Meshcat, cleared and aimed at the arm; its URL is printed only when `live`
+    (the replay alone needs no page open, and Drake's "listening" message is silenced)."""
+    from drake_prioctl.visualization import shared_meshcat
+
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    if not live:
+        drake_log.setLevel(logging.WARNING)
+    try:
+        meshcat = shared_meshcat()
+    finally:
+        drake_log.setLevel(level)
+    meshcat.Delete()
+    meshcat.DeleteRecording()
+    # A view of the whole arm and its work space, from the front right, a little above.
+    meshcat.SetCameraPose(camera_in_world=[0.75, -1.05, 0.75], target_in_world=[-0.1, 0.0, 0.4])
+    if live:
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    return meshcat
