@@ -50,6 +50,24 @@ def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> 
         )
 
 
+def check_joint_limits(plant: MultibodyPlant, scenario: Scenario) -> None:
+    """Raise a ConfigError if a joint of q_initial or nullspace.q_desired (resolved) lies beyond
+    the plant's position limits, naming the joint, its value and its range in degrees."""
+    low, high = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for field, q in (
+        ("q_initial", scenario.q_initial),
+        ("nullspace.q_desired", scenario.nullspace.q_desired),
+    ):
+        for k, value in enumerate(q):
+            if not low[k] <= value <= high[k]:
+                raise ConfigError(
+                    f"{field}[{k}]",
+                    float(value),
+                    f"an angle within joint {k + 1}'s limits [{low[k]:.4f}, {high[k]:.4f}] rad "
+                    f"([{np.degrees(low[k]):.1f}, {np.degrees(high[k]):.1f}] deg)",
+                )
+
+
 def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
     """The task objects of every level, targets filled in from the initial configuration."""
     context = plant.CreateDefaultContext()
@@ -105,6 +123,7 @@ def add_controller(
     the observer reads the plant's net actuation. Returns the systems by name.
     """
     s = resolved(scenario)
+    check_joint_limits(plant, s)
     levels = make_tasks(plant, s)
     # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level or a
     # singular start is reported here, before anything is added to the builder.

@@ -9,14 +9,16 @@ class ConfigError(PrioctlError, ValueError):
     """A scenario or constructor argument is invalid.
 
     Raised before any simulation starts. The message names the field, the value and what was
-    expected.
+    expected, on one line; `where` (a file and line, e.g. "my.yaml:12") comes first when known.
     """
 
-    def __init__(self, field: str, value, expected: str):
+    def __init__(self, field: str, value, expected: str, *, where: str = ""):
         self.field = field
         self.value = value
         self.expected = expected
-        super().__init__(f"{field}: got {value!r}, expected {expected}")
+        self.where = where
+        prefix = f"{where}: " if where else ""
+        super().__init__(" ".join(f"{prefix}{field}: got {value!r}, expected {expected}".split()))
 
 
 class HierarchyError(PrioctlError, ValueError):

@@ -12,6 +12,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import get_robot
 from drake_prioctl.scenarios import Scenario
+from drake_prioctl.schema_check import check_yaml
 
 _TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
 
@@ -91,6 +92,7 @@ def apply_overrides(scenario, assignments: list[tuple[str, object]]):
     data = yaml_load(data=yaml_dump_typed(scenario))
     for path, value in assignments:
         _set(data, parse_path(path), value, path)
+    check_yaml(_dump(data), Scenario, source="--set", with_lines=False)
     try:
         return yaml_load_typed(schema=Scenario, data=_dump(data))
     except Exception as e:  # a value of the wrong type

@@ -17,10 +17,20 @@ from pydrake.common.yaml import yaml_load_typed
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import ROBOTS, get_robot
 from drake_prioctl.scene import TOOL_TIP_FRAME, BoxConfig, ToolConfig
+from drake_prioctl.schema_check import check_yaml
 from drake_prioctl.systems.observer import DISCRETISATIONS
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 TASK_KINDS = ("position", "orientation", "force")
+#: Sane bounds, stated in the errors that refuse a value beyond them.
+MAX_DURATION = 600.0  # [s]
+MIN_TIME_STEP = 1e-4  # [s]
+MAX_TIME_STEP = 0.01  # [s]
+MAX_FORCE_KP = 10.0  # [m/s^2/N]
+MAX_FORCE_KI = 1e4  # [m/s^2/(N s)]
+MAX_STIFFNESS = 1e4  # [Nm/rad]
+MAX_DAMPING = 1e3  # [Nm s/rad]
+MAX_PUSH_FORCE = 1000.0  # [N]
 
 
 @dataclasses.dataclass
@@ -187,7 +197,8 @@ def scenario_names() -> list[str]:
 def load_scenario(name_or_path: str) -> Scenario:
     """A shipped scenario by name ("case3") or a scenario YAML file by path.
 
-    Unknown keys, wrong types and malformed YAML raise ConfigError naming the file.
+    Malformed YAML, duplicate keys, unknown keys, nulls and wrong types raise a ConfigError
+    naming the file, the line and the field's full path (see `schema_check`).
     """
     path = Path(name_or_path)
     if not path.suffix:
@@ -200,9 +211,10 @@ def load_scenario(name_or_path: str) -> Scenario:
             )
     if not path.is_file():
         raise ConfigError("scenario", str(name_or_path), "an existing .yaml file")
+    check_yaml(path.read_text(), Scenario, source=str(path))
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
-    except Exception as e:  # yaml_load_typed raises RuntimeError / YAML parser errors
+    except Exception as e:  # what check_yaml does not catch: yaml_load_typed's own message
         raise ConfigError(f"scenario file {path}", "its content", f"a valid Scenario: {e}") from e
     if not scenario.name:
         scenario.name = path.stem
@@ -229,10 +241,20 @@ def resolved(scenario: Scenario) -> Scenario:
     s.nullspace.q_desired = list(
         finite_array("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n)
     )
-    if not (np.isfinite(s.duration) and s.duration > 0):
-        raise ConfigError("duration", s.duration, "a positive time [s]")
-    if not (np.isfinite(s.time_step) and 0 < s.time_step <= 0.01):
-        raise ConfigError("time_step", s.time_step, "a period in (0, 0.01] s")
+    if not (np.isfinite(s.duration) and 0 < s.duration <= MAX_DURATION):
+        raise ConfigError(
+            "duration",
+            s.duration,
+            f"a time in (0, {MAX_DURATION:g}] s (the controller runs near real time, so a longer "
+            "run would not finish in a working session)",
+        )
+    if not (np.isfinite(s.time_step) and MIN_TIME_STEP <= s.time_step <= MAX_TIME_STEP):
+        raise ConfigError(
+            "time_step",
+            s.time_step,
+            f"a period in [{MIN_TIME_STEP:g}, {MAX_TIME_STEP:g}] s (each step costs a controller "
+            "tick of about 0.4 ms; the paper's controller runs at 1 ms)",
+        )
     if not s.levels:
         raise ConfigError("levels", s.levels, "at least one task level")
     dims = []
@@ -278,7 +300,56 @@ def resolved(scenario: Scenario) -> Scenario:
         raise ConfigError("hierarchy.method", s.hierarchy.method, '"ott" or "svd"')
     if not (np.isfinite(s.hierarchy.damping) and s.hierarchy.damping >= 0):
         raise ConfigError("hierarchy.damping", s.hierarchy.damping, "a number >= 0")
+    _check_task_names(s)
+    _check_magnitudes(s)
     return s
+
+
+def _check_task_names(s: Scenario) -> None:
+    """Task names label the logs and metrics: each must be unique across all levels."""
+    first: dict[str, str] = {}
+    for i, level in enumerate(s.levels):
+        for j, task in enumerate(level.tasks):
+            field = f"levels[{i}].tasks[{j}].name"
+            if task.name in first:
+                used = first[task.name]
+                raise ConfigError(field, task.name, f"a name no other task has (already {used})")
+            first[task.name] = field
+
+
+def _bounded(field: str, values, high: float, why: str) -> None:
+    values = np.atleast_1d(np.asarray(values, dtype=float))
+    if np.any(np.abs(values) > high):
+        raise ConfigError(field, [float(v) for v in values], f"values of at most {high:g} {why}")
+
+
+def _check_magnitudes(s: Scenario) -> None:
+    """Refuse gains and forces far beyond what the sampled loop or a person can produce.
+
+    The position and orientation loops are sampled at h = time_step: beyond kp = 1/h^2 and
+    kd = 2/h one step overshoots (|1 - kd h| > 1), whatever the arm. The other bounds are orders
+    of magnitude above the shipped values, so that only typing errors are refused.
+    """
+    h = s.time_step
+    for i, level in enumerate(s.levels):
+        for j, task in enumerate(level.tasks):
+            field = f"levels[{i}].tasks[{j}]"
+            if task.kind == "force":
+                _bounded(f"{field}.kp", task.kp, MAX_FORCE_KP, "[m/s^2/N] (0.2 already rings)")
+                _bounded(f"{field}.ki", task.ki, MAX_FORCE_KI, "[m/s^2/(N s)]")
+            else:
+                _bounded(f"{field}.kp", task.kp, 1.0 / h**2, f"[1/s^2] (1/time_step^2, h = {h:g})")
+            _bounded(f"{field}.kd", task.kd, 2.0 / h, f"[1/s] (2/time_step, h = {h:g})")
+    _bounded("nullspace.stiffness", s.nullspace.stiffness, MAX_STIFFNESS, "[Nm/rad]")
+    _bounded("nullspace.damping", s.nullspace.damping, MAX_DAMPING, "[Nm s/rad]")
+    for k, push in enumerate(s.pushes):
+        force = np.asarray(push.force, dtype=float)
+        if force.shape == (3,) and not np.linalg.norm(force) <= MAX_PUSH_FORCE:
+            raise ConfigError(
+                f"pushes[{k}].force",
+                list(push.force),
+                f"a force of at most {MAX_PUSH_FORCE:g} N in magnitude (a person's push)",
+            )
 
 
 def _check_axis_conflicts(level: LevelConfig, field: str) -> None:

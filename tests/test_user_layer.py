@@ -127,7 +127,7 @@ def test_set_overrides_any_field():
     [
         ("observer.gian=50", "one of ['compensate', 'discretisation', 'gain']"),
         ("pushes[7].force=[0,1,0]", "index below 4"),
-        ("observer.gain=fast", "type"),
+        ("observer.gain=fast", "observer.gain: got 'fast', expected a number"),
         ("observer.gain", "PATH=VALUE"),
         ("nosuch=1", "levels"),
     ],

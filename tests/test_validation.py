@@ -75,6 +75,7 @@ def test_rank_deficient_level(case3):
     """Two copies of one task in a level make it rank-deficient: a HierarchyError names it."""
     case3.levels[0].tasks[0].axes = "xy"
     case3.levels[0].tasks.append(copy.deepcopy(case3.levels[0].tasks[0]))
+    case3.levels[0].tasks[-1].name = "ee_xy_again"  # task names must differ
     with pytest.raises(HierarchyError) as info:
         build_scenario(case3)
     assert "level" in str(info.value)
