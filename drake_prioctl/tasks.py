@@ -158,8 +158,8 @@ def quaternion_error(R_WD: np.ndarray, R_WE: np.ndarray) -> tuple[float, np.ndar
     """(η, ε) of the unit quaternion of the mutual rotation between desired D and current E.
 
     R_ED = R_WEᵀ R_WD is converted to a unit quaternion (η, ε_E) with η ≥ 0, then ε is expressed in
-    world: ε_de = R_WE ε_E (eq 25, PAPER_NOTES). For small errors ε ≈ ½ θ k with k the world axis
-    that turns E toward D, so K_op ε drives E to D.
+    world: ε_de = R_WE ε_E (eq 25, docs/paper_readings.md). For small errors ε ≈ ½ θ k with k
+    the world axis that turns E toward D, so K_op ε drives E to D.
 
     About η < 0: a rotation has two quaternions, ±(η, ε). The paper's closed loop has a stable
     equilibrium at η = 1 and an unstable one at η = −1 (Section 4.2.2) — the same attitude reached
@@ -271,9 +271,9 @@ class ForceTask:
     """Press point P of `frame` with force `target` along the selected world axes (eq 23).
 
     ẍ_cf = K_fp f̃ + K_fi ∫f̃ − K_fd ẋ̄_f with f̃ = f_d − f_f, f_f the measured force the tool
-    exerts on the environment (PAPER_NOTES: pressing down on a panel is f_z < 0). The integral is
-    the level controller's state; the observer term is the level's, and the level adds the
-    measured J̄_fᵀ f_f to the torque (eq 19).
+    exerts on the environment (docs/paper_readings.md: pressing down on a panel is f_z < 0). The
+    integral is the level controller's state; the observer term is the level's, and the level
+    adds the measured J̄_fᵀ f_f to the torque (eq 19).
 
     Before contact f_f = 0, so f̃ = f_d and the tip accelerates toward the surface until the
     damping holds it at the approach speed |K_fp f_d| / K_fd. Anti-windup: the integral runs only

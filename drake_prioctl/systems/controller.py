@@ -1,6 +1,6 @@
 """The prioritized controller as LeafSystems: one shared per-tick hierarchy, one system per level.
 
-The torque law is eq 19 as read in PAPER_NOTES:
+The torque law is eq 19 as read in docs/paper_readings.md:
 
     τ = Σ_{i<l} J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r] + J̄_lᵀ f_l + C q̇ + g,
 
@@ -166,7 +166,7 @@ class TaskHierarchy(LeafSystem):
     The bias J̄̇_i q̇ of level 1 is Drake's exact J̇_1 q̇. Below level 1 it needs J̄̇_i, which
     involves Ṁ (from `arm_dynamics`) and the matrices J̇_j, from a central difference of the task
     Jacobians along q̇ (two extra configurations); `prioritize` differentiates eqs 6–11 exactly
-    from them. The null-space level needs no bias (eq 26 as read in PAPER_NOTES).
+    from them. The null-space level needs no bias (eq 26 as read in docs/paper_readings.md).
 
     The Ott column split of each Z_i is chosen once, at construction, from `q_reference`, and kept
     fixed so that Z_i is continuous along the trajectory; `prioritize` re-chooses it for a tick
@@ -439,7 +439,7 @@ class TaskLevelController(LeafSystem):
 class NullSpaceImpedance(LeafSystem):
     """Joint impedance acting only in the null space of the task levels (eq 26).
 
-    With eq 26's v̇_c and μ̄_l v = Z C q̇ − Λ̄_l J̄̇_l q̇ (PAPER_NOTES), the null-space force is
+    With eq 26's v̇_c and μ̄_l v = Z C q̇ − Λ̄_l J̄̇_l q̇ (docs/paper_readings.md), the null-space force is
     f_l = Λ̄_l (v̇_c − J̄̇_l q̇) = Z K q̃ − B v − Z C q̇, with v = J̄_l q̇ and q̃ = q_d − q, so the
     closed loop is eq 36: Λ̄_l v̇ + (μ̄_l + B) v − Z K q̃ = −Z τ_ext — Coriolis is cancelled in the
     task spaces and left in the null space, which stays passive and yields to pushes. The torque is

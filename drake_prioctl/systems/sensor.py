@@ -25,8 +25,9 @@ class ForceTorqueSensor(LeafSystem):
     is the tool's weight, upward. With the tool nearly static, F + W_g + W_c = 0 (W_g its weight,
     W_c the contact on it, all in world), so the wrench on the environment is
     f_f = −W_c = F + W_g; it is shifted from the flange origin to the tip centre, where a
-    sphere's normal force acts (eq 1's f_f, PAPER_NOTES' sign: pressing down on a panel gives
-    f_z < 0). During impacts it differs by the tool's own m·a, as a real sensor does.
+    sphere's normal force acts (eq 1's f_f, with the sign of docs/paper_readings.md: pressing
+    down on a panel gives f_z < 0). During impacts it differs by the tool's own m·a, as a real
+    sensor does.
 
     Also output, for the observer (eq 21), the generalized force J_fᵀ f_f with J_f the spatial
     Jacobian of the tip centre.
