@@ -35,11 +35,19 @@ def test_observer_tracks_constant_push(discretisation, constant_push_run):
     assert relative.max() < 0.02
 
 
-@pytest.fixture(scope="module")
-def case3_runs():
+@pytest.fixture(
+    scope="module",
+    params=[
+        pytest.param(7.0, id="through_push_B"),
+        pytest.param(None, id="whole_run", marks=pytest.mark.slow),
+    ],
+)
+def case3_runs(request):
+    """Case III with and without the observer: through the far push A and the push B at the task
+    point (default suite), or whole (slow)."""
     s = load_scenario("case3")
-    on, log_on = simulate(s, compensate=True)
-    off, log_off = simulate(s, compensate=False)
+    on, log_on = simulate(s, compensate=True, duration=request.param)
+    off, log_off = simulate(s, compensate=False, duration=request.param)
     return s, on, log_on, off, log_off
 
 
