@@ -328,9 +328,11 @@ def simulate(
     s = resolved(s)
     out = prepare_output(out_dir)
     record = out is not None and replay
-    meshcat = (lambda: _start_meshcat(live)) if (record or live) else None
+    meshcat = _start_meshcat if (record or live) else None
     built = build_scenario(s, meshcat=meshcat)
     meshcat = built.meshcat
+    if live:  # announced once every check has passed
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
     plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
@@ -378,15 +380,15 @@ def simulate(
     return metrics, log
 
 
-def _start_meshcat(live: bool):
-    """The process's Meshcat, cleared and aimed at the arm; its URL is printed only when `live`
-    (the replay alone needs no page open, and Drake's "listening" message is silenced)."""
+def _start_meshcat():
+    """The process's Meshcat, cleared and aimed at the arm. Drake's "listening" message is
+    silenced: the replay alone needs no page open, and a live run prints its URL once the
+    scenario has passed every check."""
     from drake_prioctl.visualization import shared_meshcat
 
     drake_log = logging.getLogger("drake")
     level = drake_log.level
-    if not live:
-        drake_log.setLevel(logging.WARNING)
+    drake_log.setLevel(logging.WARNING)
     try:
         meshcat = shared_meshcat()
     finally:
@@ -395,6 +397,4 @@ def _start_meshcat(live: bool):
     meshcat.DeleteRecording()
     # A view of the whole arm and its work space, from the front right, a little above.
     meshcat.SetCameraPose(camera_in_world=[0.75, -1.05, 0.75], target_in_world=[-0.1, 0.0, 0.4])
-    if live:
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
     return meshcat
