@@ -113,6 +113,11 @@ class _Checker:
         hints = typing.get_type_hints(cls)
         names = [f.name for f in dataclasses.fields(cls)]
         for key, child in self.pairs(node, path):
+            if key == "<<":  # a YAML merge key: the merged mappings hold fields of `cls` too
+                merged = child.value if isinstance(child, yaml.SequenceNode) else [child]
+                for source in merged:
+                    self.mapping(source, path, cls)
+                continue
             if key not in names:
                 close = difflib.get_close_matches(key, names, n=1, cutoff=0.6)
                 hint = f"did you mean {close[0]!r}? " if close else ""

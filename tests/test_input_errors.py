@@ -4,6 +4,7 @@ naming the full field path and the value (and, for a file, the line)."""
 import pytest
 
 from drake_prioctl.cli import main
+from drake_prioctl.scenarios import load_scenario
 
 #: A minimal valid scenario (the README's); each case below changes one thing in it.
 GOOD = """\
@@ -166,3 +167,27 @@ def test_set_errors_name_the_field(tmp_path, capsys):
         assert main(["run", str(path), "--set", assignment, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"--set: {field}:" in err, err
+
+
+def test_anchors_and_merge_keys_are_checked_too(tmp_path, capsys):
+    """A YAML merge key (<<: *anchor) is read as the fields it merges: a valid one passes the
+    check, a bad field inside the merged mapping is still refused by its path."""
+    from drake_prioctl.scenarios import Scenario
+    from drake_prioctl.schema_check import check_yaml
+
+    good = "observer_defaults: &obs {gain: 150.0}\n" + GOOD.replace(
+        "observer: {gain: 150.0}", "observer: {<<: *obs, compensate: true}"
+    )
+    # observer_defaults is not a Scenario field, so only the merge inside observer is valid:
+    with pytest.raises(Exception, match="observer_defaults"):
+        check_yaml(good, Scenario, source="x.yaml")
+    merged = GOOD.replace(
+        "observer: {gain: 150.0}",
+        "observer: {<<: [{gain: 150.0}], compensate: true}",
+    )
+    check_yaml(merged, Scenario, source="x.yaml")
+    path = tmp_path / "merged.yaml"
+    path.write_text(merged)
+    assert load_scenario(str(path)).observer.gain == 150.0  # Drake's reader merges it too
+    bad = GOOD.replace("observer: {gain: 150.0}", "observer: {<<: {gian: 150.0}}")
+    _refused(tmp_path, capsys, bad, "observer.gian", "did you mean 'gain'")
