@@ -312,9 +312,10 @@ def simulate(
     `compensate` and `duration` override the scenario's observer.compensate and duration. With
     `out_dir` and `figures`, the paper-style PNGs of figures.py are written there too; with
     `out_dir` and `replay`, the run is recorded in Meshcat and saved as replay.html. `live` runs
-    at real time in the Meshcat page (its URL is printed). Meshcat is started only for these,
-    once the scenario is validated, and quietly unless `live`. `progress`, if given, is called
-    with (simulated time, duration, wall seconds) about ten times a simulated second.
+    at real time in the Meshcat page. Meshcat is started only for these, quietly, after the
+    checks that need no diagram; with `live` its URL is printed once every check has passed.
+    `progress`, if given, is called with (simulated time, duration, wall seconds) about ten
+    times a simulated second.
     `overrides` (the `--set` assignments that made `scenario`) are recorded in metrics.json.
 
     On Ctrl-C (KeyboardInterrupt) the outputs of the part simulated so far are written, with
