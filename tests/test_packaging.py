@@ -24,10 +24,12 @@ def wheel(tmp_path_factory) -> Path:
         timeout=300,
     )
     assert build.returncode == 0, build.stderr[-3000:]
+    # setuptools' warnings (SetuptoolsDeprecationWarning, BuildBackendWarning, ...), not pip's
+    # own "WARNING:" lines about its index configuration.
     warnings = [
         line
         for line in (build.stdout + build.stderr).splitlines()
-        if "Warning" in line and "byte-compiling" not in line and "is ignored" not in line
+        if "Warning" in line and not line.lstrip().startswith("WARNING:")
     ]
     assert not warnings, warnings
     (path,) = out.glob("drake_prioctl-*.whl")
