@@ -55,6 +55,24 @@ def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> 
         )
 
 
+def check_joint_limits(plant: MultibodyPlant, scenario: Scenario) -> None:
+    """Raise a ConfigError if a joint of q_initial or nullspace.q_desired (resolved) lies beyond
+    the plant's position limits, naming the joint, its value and its range in degrees."""
+    low, high = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for field, q in (
+        ("q_initial", scenario.q_initial),
+        ("nullspace.q_desired", scenario.nullspace.q_desired),
+    ):
+        for k, value in enumerate(q):
+            if not low[k] <= value <= high[k]:
+                raise ConfigError(
+                    f"{field}[{k}]",
+                    float(value),
+                    f"an angle within joint {k + 1}'s limits [{low[k]:.4f}, {high[k]:.4f}] rad "
+                    f"([{np.degrees(low[k]):.1f}, {np.degrees(high[k]):.1f}] deg)",
+                )
+
+
 def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
     """The task objects of every level, targets filled in from the initial configuration."""
     context = plant.CreateDefaultContext()
@@ -111,6 +129,7 @@ def add_controller(
     the prioritized controller; `add_selected_controller` follows `scenario.controller`.
     """
     s = resolved(scenario)
+    check_joint_limits(plant, s)
     levels = make_tasks(plant, s)
     # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level or a
     # singular start is reported here, before anything is added to the builder.
@@ -230,6 +249,7 @@ def add_selected_controller(
     s = resolved(scenario)
     if s.controller == "prioritized":
         return add_controller(builder, plant, s)
+    check_joint_limits(plant, s)
     return add_baseline(builder, plant, s)
 
 
@@ -295,6 +315,7 @@ class BuiltScenario:
     diagram: Diagram
     plant: MultibodyPlant
     systems: dict[str, object]
+    meshcat: object | None = None  # the Meshcat it draws in, if any
 
 
 def add_pushes(builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario) -> PushSource:
@@ -320,7 +341,9 @@ def add_pushes(builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenari
 def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     """Scene, pushes and controller of `scenario` in one diagram; every error before simulating.
 
-    With `meshcat`, the diagram also draws the robot, the contact forces and the pushes there.
+    With `meshcat` (a Meshcat, or a function that starts one, called only once the scenario
+    has passed the checks that need no diagram), the diagram also draws the robot, the contact
+    forces and the pushes there; it is `built.meshcat`.
     """
     s = resolved(scenario)
     builder = DiagramBuilder()
@@ -334,10 +357,11 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     if meshcat is not None:
         from drake_prioctl.visualization import add_visualization
 
+        meshcat = meshcat() if callable(meshcat) else meshcat
         systems.update(add_visualization(builder, {**systems, "plant": plant}, meshcat))
     diagram = builder.Build()
     diagram.set_name(s.name or "scenario")
-    built = BuiltScenario(s, diagram, plant, systems)
+    built = BuiltScenario(s, diagram, plant, systems, meshcat)
     check_initial_contact(built)
     check_force_directions(built)
     return built

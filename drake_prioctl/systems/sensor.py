@@ -25,16 +25,19 @@ class ForceTorqueSensor(LeafSystem):
     is the tool's weight, upward. With the tool nearly static, F + W_g + W_c = 0 (W_g its weight,
     W_c the contact on it, all in world), so the wrench on the environment is
     f_f = −W_c = F + W_g; it is shifted from the flange origin to the tip centre, where a
-    sphere's normal force acts (eq 1's f_f, PAPER_NOTES' sign: pressing down on a panel gives
-    f_z < 0). During impacts it differs by the tool's own m·a, as a real sensor does.
+    sphere's normal force acts (eq 1's f_f, with the sign of docs/paper_readings.md: pressing
+    down on a panel gives f_z < 0). During impacts it differs by the tool's own m·a, as a real
+    sensor does.
 
     Also output, for the observer (eq 21), the generalized force J_fᵀ f_f with J_f the spatial
     Jacobian of the tip centre.
 
-    Timing: the reaction forces are those of the step just taken. Without filtering the outputs
-    are direct functions of them; with `cutoff_hz` > 0 a first-order low-pass filter runs in the
-    periodic update (which sees the step just taken), and the outputs read its state. Noise, when
-    asked for, is a deterministic function of the tick (seeded), so runs repeat.
+    Timing: the reaction forces are those of the step just taken; before the first step (t = 0)
+    Drake reports zero, and the sensor reads zero rather than the tool's weight alone. Without
+    filtering the outputs are direct functions of them; with `cutoff_hz` > 0 a first-order
+    low-pass filter runs in the periodic update (which sees the step just taken), and the outputs
+    read its state. Noise, when asked for, is a deterministic function of the tick (seeded), so
+    runs repeat.
 
     .. pydrake_system::
 
@@ -128,8 +131,12 @@ class ForceTorqueSensor(LeafSystem):
     def raw_wrench(self, context: Context) -> np.ndarray:
         """f_f at the tip centre in world, [τ (3), f (3)], before noise and filter."""
         plant, ctx = self._plant, self._ctx
-        plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
         F = self._reaction_input.Eval(context)[self._joint_index]
+        if not (np.any(F.rotational()) or np.any(F.translational())):
+            # The weld always carries the tool's weight, so an exactly zero reaction means no
+            # step has been taken yet (Drake reports zeros before the first): no reading.
+            return np.zeros(6)
+        plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
         X_WT = self._tool.body_frame().CalcPoseInWorld(ctx)  # the tool frame is Jc
         R_WT = X_WT.rotation().matrix()
         p_W_com = R_WT @ self._com_T  # flange origin = tool origin → COM, in world
