@@ -234,7 +234,8 @@ def cmd_compare(args) -> int:
         )
     if args.controllers:
         names = parse_controllers(args.controllers)
-        return compare_controllers(scenario, names, base / "controllers", args)
+        out = Path(args.out) if args.out else base / "controllers"
+        return compare_controllers(scenario, names, out, args)
     out = base
     prepare_output(out / "observer")
     prepare_output(out / "no_observer")

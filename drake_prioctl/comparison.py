@@ -60,25 +60,28 @@ def format_table(scenario: str, rows: list[dict], reference: str) -> str:
 
 
 def plot_controllers(runs: dict[str, tuple[dict, dict]], path) -> None:
-    """compare_controllers.png: per task, the error norm of every controller (log scale)."""
-    from drake_prioctl.figures import _save, _shade, _task_columns, plt
+    """compare_controllers.png: per task, the error norm of every controller (log scale), with
+    the legends outside the data like every figure of figures.py."""
+    from drake_prioctl import figures
 
     first = next(iter(runs.values()))[0]
-    columns = _task_columns(first)
-    fig, axes = plt.subplots(
-        len(columns), 1, figsize=(9, 2.4 * len(columns) + 0.8), sharex=True, squeeze=False
-    )
+    columns = figures._task_columns(first)
+    fig, axes = figures._new_figure(len(columns), 1, 2.4 * len(columns) + 0.8, sharex=True)
+    t_all = next(iter(runs.values()))[1]["t"]
     for ax, (task, cols) in zip(axes[:, 0], columns, strict=True):
-        _shade(ax, first.get("intervals", []), label=ax is axes[0, 0])
+        within = (t_all[0], t_all[-1])
+        figures._shade(ax, first.get("intervals", []), label=ax is axes[0, 0], within=within)
         scale, unit = DISPLAY_UNITS[task["units"]]
         for name, (_, log) in runs.items():
             e = np.linalg.norm(log[f"error_level_{task['level']}"][:, cols], axis=1) * scale
             ax.semilogy(log["t"], np.maximum(e, 1e-6), lw=1.0, label=name)
-        ax.set_ylabel(f"level {task['level']}: {task['name']}\n|error| [{unit}]", fontsize=8)
+        ax.set_ylabel(f"|error| [{unit}]", fontsize=8)
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="upper right", ncol=len(runs), framealpha=0.8)
+        figures._legend(ax, title=f"level {task['level']}: {task['name']}")
+    axes[0, 0].set_xlim(*within)
     axes[-1, 0].set_xlabel("time [s]")
-    _save(fig, path, f"{first['scenario']}: task errors of each controller, same pushes")
+    fig.suptitle(f"{first['scenario']}: task errors of each controller, same pushes")
+    figures._save(fig, path)
 
 
 __all__ = ["DISPLAY_UNITS", "controller_table", "format_table", "plot_controllers"]
