@@ -24,6 +24,7 @@ from drake_prioctl.systems.controller import (
 )
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
+from drake_prioctl.systems.safety import TorqueLimiter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
@@ -115,12 +116,20 @@ def add_controller(
             q_reference=s.q_initial,
             method=s.hierarchy.method,
             damping=s.hierarchy.damping,
+            sigma_start=s.hierarchy.singular_start,
+            sigma_end=s.hierarchy.singular_end,
         )
     except HierarchyError as e:
         q = [round(float(x), 4) for x in s.q_initial]
-        raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
+        raise HierarchyError(
+            f"at q_initial = {q}: {e} (scenario fields hierarchy.damping, hierarchy.singular_start)"
+        ) from e
     n = plant.num_velocities()
     systems: dict[str, object] = {}
+    effort = effort_limits(plant, s)
+    level_limit = None
+    if s.limits.enabled and s.limits.level_share > 0:
+        level_limit = s.limits.level_share * effort
     needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
     dynamics = builder.AddNamedSystem(
         "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
@@ -148,6 +157,10 @@ def add_controller(
                 num_velocities=n,
                 compensate=s.observer.compensate,
                 time_step=s.time_step,
+                singular_damping=s.hierarchy.singular_damping,
+                max_velocity=s.limits.task_velocity if s.limits.enabled else 0.0,
+                max_acceleration=s.limits.task_acceleration if s.limits.enabled else 0.0,
+                torque_limit=level_limit,
             ),
         )
         builder.Connect(
@@ -213,8 +226,61 @@ def add_controller(
     builder.Connect(
         plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
     )
-    builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+    add_limiter(builder, plant, s, systems, len(levels))
     return systems
+
+
+def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
+    """|τ| limit per joint [Nm], (nv,): `limits.effort`, or the model's effort limits."""
+    n = plant.num_velocities()
+    effort = np.asarray(s.limits.effort or plant.GetEffortUpperLimits(), dtype=float)
+    if not np.all(np.isfinite(effort)):
+        raise ConfigError("limits.effort", [], "finite effort limits: the model has none; set them")
+    return np.broadcast_to(effort, (n,)).copy()
+
+
+def add_limiter(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, num_levels: int
+) -> None:
+    """The torque limiter ("limiter") between the controller's terms and the plant's actuation.
+
+    Its base is the gravity–Coriolis compensation, its shed-able terms the levels and then the
+    null space; the plant applies its output, and the observer reads the plant's net actuation,
+    i.e. the limited torque. With `limits.enabled: false` the plain sum drives the plant.
+    """
+    total = systems["torque_sum"]
+    if not s.limits.enabled:
+        builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+        return
+    n = plant.num_velocities()
+    effort = effort_limits(plant, s)
+    limiter = builder.AddNamedSystem(
+        "limiter",
+        TorqueLimiter(
+            num_velocities=n,
+            num_terms=num_levels + 1,
+            effort=effort,
+            rate=np.broadcast_to(np.asarray(s.limits.rate, dtype=float) * 1e3, (n,)),
+            time_step=s.time_step,
+        ),
+    )
+    systems["limiter"] = limiter
+    builder.Connect(
+        systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded"),
+        limiter.GetInputPort("base_generalized_force_commanded"),
+    )
+    terms = [systems[f"level_{i + 1}"] for i in range(num_levels)] + [systems["nullspace"]]
+    for k, term in enumerate(terms):
+        builder.Connect(
+            term.GetOutputPort("generalized_force_commanded"),
+            limiter.GetInputPort(f"term_{k + 1}_generalized_force_commanded"),
+        )
+    builder.Connect(
+        plant.get_net_actuation_output_port(), limiter.GetInputPort("actuation_measured")
+    )
+    builder.Connect(
+        limiter.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
+    )
 
 
 def _has_force(tasks) -> bool:

@@ -123,6 +123,12 @@ class Level:
     Lambda: np.ndarray  # (n_i, n_i) Λ̄_i = (J̄_i M⁻¹ J̄_iᵀ)⁻¹ (Z M Zᵀ for the null-space level)
     Jbar_dot: np.ndarray | None  # (n_i, n)   dJ̄_i/dt, None when no derivatives were given
     Jbar_Minv: np.ndarray  # (n_i, n)   J̄_i M⁻¹ = Λ̄_i⁻¹ J̄_i^#ᵀ (observer compensation, eqs 23-25)
+    # Relative σ_min of the level, √(λ_min(J̄_i M⁻¹ J̄_iᵀ) / λ_max(J_i M⁻¹ J_iᵀ)): exact when the
+    # singularity handling looked closer, else a lower bound (see `singular_weights`).
+    sigma: float = 1.0
+    # With singularity handling, near a singularity: D = U diag(1 − w) Uᵀ / λ_max (n_i, n_i), the
+    # metric of the joint damping that replaces the task in its singular directions; else None.
+    singular_damping: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -433,6 +439,46 @@ def _as_matrix(x, name: str, *args) -> np.ndarray:
     return a
 
 
+def singular_weights(sigma: np.ndarray, start: float, end: float) -> np.ndarray:
+    """The share w ∈ [0, 1] of task control kept in a direction of relative σ `sigma`.
+
+    1 above `start`, 0 below `end`, and a C¹ smoothstep between, so that the torque is continuous
+    as a direction becomes singular (Remark 4; cf. the blending of SAI2's SingularityHandler).
+    """
+    x = np.clip((sigma - end) / (start - end), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _lambda_singular(Linv, J, M_inv, start, end):
+    """Λ̄ that acts only on the healthy directions of a level: (Λ̄, σ, D, near_singular).
+
+    The cheap bound of `_lambda` decides first: if even the lower bound
+    √(1 / (tr(Linv⁻¹) tr(J M⁻¹ Jᵀ))) of the relative σ_min clears `start`, Λ̄ = Linv⁻¹ exactly and
+    that bound is returned as σ (no eigen-decomposition: the per-tick cost stays one small
+    inverse). Otherwise Linv = U diag(λ) Uᵀ and Λ̄ = U diag(w/λ) Uᵀ with the weights of
+    `singular_weights` on σ_k = √(λ_k / λ_max(J M⁻¹ Jᵀ)): the healthy directions stay exact, the
+    singular ones leave the task smoothly and are handed to the joint damping D.
+    """
+    tr_raw = Linv.trace() if J is None else float(np.vdot(_dot(J, M_inv), J))
+    Lam = _inv(Linv)
+    bound = tr_raw * Lam.trace()
+    if bound > 0.0 and math.isfinite(bound) and bound <= 1.0 / (start * start):
+        return Lam, 1.0 / math.sqrt(bound), None, False
+    if tr_raw <= 0.0 or not np.isfinite(Linv).all():
+        k = Linv.shape[0]
+        return np.zeros((k, k)), 0.0, np.zeros((k, k)), True
+    top = float(np.linalg.eigvalsh(Linv).max()) if J is None else None
+    if top is None:
+        top = float(np.linalg.eigvalsh(_dot(_dot(J, M_inv), J.T)).max())
+    lam, U = np.linalg.eigh(Linv)
+    sig = np.sqrt(np.clip(lam, 0.0, None) / top)
+    w = singular_weights(sig, start, end)
+    inv_lam = np.divide(w, lam, out=np.zeros_like(lam), where=w > 0.0)
+    Lam = _dot(U * inv_lam, U.T)
+    D = _dot(U * ((1.0 - w) / top), U.T)
+    return Lam, float(sig.min()), D, bool((w < 1.0).any())
+
+
 def _lambda(Linv, J, M_inv, level, damping, rank_tol):
     """Λ̄ = (Linv [+ δ²I])⁻¹ and whether the level is numerically rank-deficient.
 
@@ -496,6 +542,8 @@ def prioritize(
     reselect_condition: float = 1e3,
     nullspace_dot: bool = True,
     check: bool = True,
+    sigma_start: float = 0.0,
+    sigma_end: float = 0.0,
 ) -> Hierarchy:
     """The prioritized hierarchy of eqs 6-15 for task levels J_1 .. J_{l-1} plus the null space.
 
@@ -528,6 +576,14 @@ def prioritize(
         nullspace_dot: with derivatives, also compute J̄̇_l of the null-space level; a
             controller that needs only the task-level biases (eq 26 needs none) saves the
             derivative of Z_{l-1} with False, and then ``levels[-1].Jbar_dot`` is None.
+        sigma_start, sigma_end: singularity handling (0 = off). A level's direction whose
+            relative σ (√ of the eigenvalue of J̄_i M⁻¹ J̄_iᵀ over the largest of J_i M⁻¹ J_iᵀ)
+            falls below ``sigma_start`` leaves the task smoothly, and is gone below ``sigma_end``
+            (`singular_weights`); `Level.singular_damping` then says where the controller damps
+            instead, and `Level.sigma` reports the level's relative σ_min. Nothing raises: a
+            rank-deficient level is handled, not refused. Its stack's Z uses the damped Ott block
+            with δ = 0.2 ``sigma_end`` (relative), so eq 13 holds to O(δ²) there and exactly
+            elsewhere.
         reselect_condition: re-choose a given Ott split when its A1 has condition number
             ‖A1‖_F ‖A1⁻¹‖_F above this (the new split is kept only if it is better
             conditioned). Z then jumps to another basis of the same null space: the null-space
@@ -553,6 +609,8 @@ def prioritize(
                 rank_tol,
                 reselect_condition,
                 nullspace_dot,
+                sigma_start,
+                sigma_end,
             )
     _check_method(method)
     M = _as_matrix(M, "M")
@@ -627,6 +685,11 @@ def prioritize(
                 splits.append(_check_columns(cols, m, n, i))
     if not damping >= 0.0 or not math.isfinite(damping):
         raise HierarchyError(f"damping: expected a finite float ≥ 0, got {damping!r}")
+    if sigma_start > 0.0 and not 0.0 <= sigma_end < sigma_start <= 1.0:
+        raise HierarchyError(
+            f"sigma_start, sigma_end: expected 0 ≤ sigma_end < sigma_start ≤ 1, got "
+            f"{sigma_start!r}, {sigma_end!r}"
+        )
 
     with np.errstate(**_ERRSTATE):
         return _hierarchy(
@@ -640,14 +703,38 @@ def prioritize(
             rank_tol,
             reselect_condition,
             nullspace_dot,
+            float(sigma_start),
+            float(sigma_end),
         )
 
 
 def _hierarchy(
-    M, Js, Md, Jds, splits, method, damping, rank_tol, reselect_condition, nullspace_dot=True
+    M,
+    Js,
+    Md,
+    Jds,
+    splits,
+    method,
+    damping,
+    rank_tol,
+    reselect_condition,
+    nullspace_dot=True,
+    sigma_start=0.0,
+    sigma_end=0.0,
 ):
     """The computation of :func:`prioritize` on validated inputs (under ``_ERRSTATE``)."""
     n_levels = len(Js)
+
+    def level_lambda(Linv, J, i):
+        """(Λ̄, σ, D, singular) of level i, with or without the singularity handling."""
+        if sigma_start > 0.0:
+            return _lambda_singular(Linv, J, M_inv, sigma_start, sigma_end)
+        Lam, sing = _lambda(Linv, J, M_inv, i, damping, rank_tol)
+        return Lam, 1.0, None, sing
+
+    # With the handling, a stack near a singularity gets the damped Ott block with this δ
+    # (relative to the stack's size): small, so that Z barely moves when it switches on.
+    z_damping = damping if sigma_start <= 0.0 else 0.2 * sigma_end
     with_dots = Md is not None
     M_inv = _inv(M)  # (n, n)
     if not math.isfinite(M_inv.trace()):
@@ -656,8 +743,8 @@ def _hierarchy(
     # Level 1: J̄_1 = J_1.
     J = Js[0]
     JMinv = _dot(J, M_inv)  # (n_1, n)
-    Lam, singular = _lambda(_dot(JMinv, J.T), None, M_inv, 1, damping, rank_tol)  # (n_1, n_1)
-    levels = [Level(J, _dot(JMinv.T, Lam), Lam, Jds[0] if with_dots else None, JMinv)]
+    Lam, sig, D, singular = level_lambda(_dot(JMinv, J.T), None, 1)  # (n_1, n_1)
+    levels = [Level(J, _dot(JMinv.T, Lam), Lam, Jds[0] if with_dots else None, JMinv, sig, D)]
 
     Zs: list[np.ndarray] = []
     used_cols: list[tuple[int, ...]] = []
@@ -666,10 +753,13 @@ def _hierarchy(
     for i in range(1, n_levels + 1):
         # Z_i spans null([J_1; …; J_i]) = null(J_aug,i) (eq 8).
         what = f"Z_{i} (levels 1..{i})"
+        delta = z_damping
+        if sigma_start > 0.0 and singular:
+            delta = z_damping * math.sqrt(float(np.vdot(A, A)) / A.shape[0])
         if method == "ott":
-            b = _ott_basis(A, splits[i - 1], reselect_condition, singular, damping, what)
+            b = _ott_basis(A, splits[i - 1], reselect_condition, singular, delta, what)
         else:
-            b = _svd_basis(A, damping if singular else 0.0)
+            b = _svd_basis(A, delta if singular else 0.0)
         Z = b.Z  # (r, n), r = n - Σ_{j≤i} n_j
         Zs.append(Z)
         used_cols.append(b.cols)
@@ -695,13 +785,13 @@ def _hierarchy(
         Jbar = _dot(K, S)  # (n_i, n)  eq 6
         JMinv = _dot(KW, Z)  # (n_i, n)  J̄_i M⁻¹ = J_i Zᵀ W⁻¹ Z
         Linv = _dot(KW, K.T)  # (n_i, n_i)  J̄_i M⁻¹ J̄_iᵀ = K W⁻¹ Kᵀ
-        Lam, sing_i = _lambda(Linv, J, M_inv, i + 1, damping, rank_tol)
+        Lam, sig, D, sing_i = level_lambda(Linv, J, i + 1)
         singular = singular or sing_i
         Jbar_dot = None
         if with_dots:
             dK = _dot(Jds[i], Z.T) + _dot(J, dZ.T)  # (n_i, r)
             Jbar_dot = _dot(dK, S) + _dot(K, dS)  # (n_i, n)
-        levels.append(Level(Jbar, _dot(JMinv.T, Lam), Lam, Jbar_dot, JMinv))
+        levels.append(Level(Jbar, _dot(JMinv.T, Lam), Lam, Jbar_dot, JMinv, sig, D))
         A = np.concatenate((A, J), axis=0)
         if with_dots:
             dA = np.concatenate((dA, Jds[i]), axis=0)

@@ -57,7 +57,17 @@ class _Recorder:
         self.plant = built.plant
         self.levels = [sys[k] for k in sorted(sys) if k.startswith("level_")]
         self.audit_every = audit_every
-        self.rows = {"t": [], "q": [], "v": [], "r": [], "tau_true": [], "tau": []}
+        self.rows = {
+            "t": [],
+            "q": [],
+            "v": [],
+            "r": [],
+            "tau_true": [],
+            "tau": [],
+            "tau_demand": [],
+            "limiting": [],
+            "sigma": [],
+        }
         self.sensor = sys.get("ft_sensor")
         if self.sensor is not None:
             self.rows["force"] = []
@@ -78,7 +88,15 @@ class _Recorder:
             return p, system.GetMyContextFromRoot(root_context)
 
         self._root = root_context
-        self._torque = port(sys["torque_sum"])
+        self._limiter = sys.get("limiter")
+        if self._limiter is not None:
+            self._torque = port(self._limiter, "generalized_force_commanded")
+            self._demand = port(self._limiter, "generalized_force_desired")
+            self._limiting = port(self._limiter, "limiting_estimated")
+        else:
+            self._torque = port(sys["torque_sum"])
+            self._demand = self._torque
+            self._limiting = None
         self._residual = port(sys["observer"])
         self._truth = port(sys["pushes"], "external_generalized_force")
         self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
@@ -111,6 +129,11 @@ class _Recorder:
         rows["r"].append(np.copy(r))
         rows["tau_true"].append(np.copy(tau_true))
         rows["tau"].append(np.copy(tau))
+        rows["tau_demand"].append(np.copy(self._demand[0].Eval(self._demand[1])))
+        if self._limiting is not None:
+            rows["limiting"].append(np.copy(self._limiting[0].Eval(self._limiting[1])))
+        snapshot = self._snapshot[0].Eval(self._snapshot[1])
+        rows["sigma"].append([lv.sigma for lv in snapshot.hierarchy.levels[:-1]])
         if self._force is not None:
             rows["force"].append(np.copy(self._force[0].Eval(self._force[1])))
         for k, (error_port, ctx) in enumerate(self._errors):
@@ -118,7 +141,6 @@ class _Recorder:
         if self.progress is not None and self.count % 100 == 0:
             self.progress(t, self.duration, time.perf_counter() - self.wall0)
         if self.count % self.audit_every == 0:
-            snapshot = self._snapshot[0].Eval(self._snapshot[1])
             e13, e14 = priority_residuals(snapshot.hierarchy)
             self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
         self.count += 1

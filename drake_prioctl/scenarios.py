@@ -121,10 +121,47 @@ class HierarchyConfig:
     Args:
         method: "ott" (analytic Z, continuous) or "svd".
         damping: damped-least-squares λ near singularities (Remark 4); 0 for exact.
+        singular_start: relative σ of a level's direction below which it leaves the task
+            smoothly (singularity handling, on by default; 0 turns it off).
+        singular_end: relative σ below which the direction is wholly out of the task.
+        singular_damping: b_s [1/s], the damping that takes over those directions.
     """
 
     method: str = "ott"
     damping: float = 0.0
+    singular_start: float = 0.02
+    singular_end: float = 0.005
+    singular_damping: float = 20.0
+
+
+@dataclasses.dataclass
+class LimitsConfig:
+    """The torque limiter between the controller and the robot (safety layer).
+
+    When the demand exceeds a limit, the null-space term is shed first, then the lowest task
+    level, and level 1 last; per-joint clipping is only the final guard.
+
+    Args:
+        enabled: limit the torque (on by default).
+        effort: |τ| limit per joint [Nm], one value or one per joint; empty: the model's effort
+            limits.
+        rate: |dτ/dt| limit [Nm/ms], one value or one per joint; it starts from the first
+            tick's command. 0: no rate limit.
+        task_velocity: bound on the speed (kp/kd)·e that a position or orientation task commands
+            [m/s, rad/s]: a far target is approached at this speed at most; 0: unbounded.
+        task_acceleration: bound on |ẍ_c| of each position or orientation task [m/s², rad/s²];
+            0: unbounded.
+        level_share: each task level's torque is scaled down, as a whole, to within this
+            fraction of the effort limits (keeps it in the range of J̄_iᵀ, hence the priority);
+            0: no bound.
+    """
+
+    enabled: bool = True
+    effort: list[float] = dataclasses.field(default_factory=list)
+    rate: list[float] = dataclasses.field(default_factory=lambda: [1.0])
+    task_velocity: float = 0.5
+    task_acceleration: float = 30.0
+    level_share: float = 0.3
 
 
 @dataclasses.dataclass
@@ -174,6 +211,7 @@ class Scenario:
     tool: ToolConfig = dataclasses.field(default_factory=ToolConfig)
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     robot_variants: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
+    limits: LimitsConfig = dataclasses.field(default_factory=LimitsConfig)
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -278,7 +316,40 @@ def resolved(scenario: Scenario) -> Scenario:
         raise ConfigError("hierarchy.method", s.hierarchy.method, '"ott" or "svd"')
     if not (np.isfinite(s.hierarchy.damping) and s.hierarchy.damping >= 0):
         raise ConfigError("hierarchy.damping", s.hierarchy.damping, "a number >= 0")
+    _check_safety(s, n)
     return s
+
+
+def _check_safety(s: Scenario, n: int) -> None:
+    """The singularity thresholds, the limits and the supervisor's thresholds."""
+    h = s.hierarchy
+    if h.singular_start != 0.0 and not 0.0 < h.singular_end < h.singular_start <= 1.0:
+        raise ConfigError(
+            "hierarchy.singular_end",
+            [h.singular_start, h.singular_end],
+            "0 < singular_end < singular_start <= 1 (or singular_start: 0 to turn it off)",
+        )
+    if not (np.isfinite(h.singular_damping) and h.singular_damping >= 0):
+        raise ConfigError("hierarchy.singular_damping", h.singular_damping, "a number >= 0 [1/s]")
+    lim = s.limits
+    for name in ("effort", "rate"):
+        value = getattr(lim, name)
+        arr = np.asarray(value, dtype=float)
+        ok = arr.size in ((0, 1, n) if name == "effort" else (1, n))
+        if (
+            not ok
+            or not np.all(np.isfinite(arr))
+            or np.any(arr < 0)
+            or (name == "effort" and np.any(arr == 0))
+        ):
+            what = "positive" if name == "effort" else "non-negative"
+            raise ConfigError(f"limits.{name}", value, f"one or {n} {what} numbers")
+    for name in ("task_velocity", "task_acceleration"):
+        value = getattr(lim, name)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"limits.{name}", value, "a number >= 0")
+    if not (np.isfinite(lim.level_share) and 0 <= lim.level_share <= 1):
+        raise ConfigError("limits.level_share", lim.level_share, "a fraction in [0, 1]")
 
 
 def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
@@ -306,6 +377,7 @@ __all__ = [
     "BoxConfig",
     "HierarchyConfig",
     "LevelConfig",
+    "LimitsConfig",
     "NullSpaceConfig",
     "ObserverConfig",
     "PushConfig",

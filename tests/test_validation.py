@@ -167,7 +167,11 @@ def test_unreachable_target(case3):
 
 
 def test_singular_start_names_the_damping_field(case3):
-    """A singular start names the level and the field that allows damped least squares."""
+    """Without the singularity handling, a singular start names the level and the fields that
+    allow it; with the handling (the default) the same start builds."""
     case3.q_initial = [0.0] * 7
+    build_scenario(case3)
+    case3.hierarchy.singular_start = 0.0
     message = _expect(case3, "level 1", error=HierarchyError)
     assert "hierarchy.damping" in message and "np.float64" not in message
+    assert "hierarchy.singular_start" in message

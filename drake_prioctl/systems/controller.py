@@ -21,8 +21,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
-from drake_prioctl.errors import ConfigError
+from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize
+from drake_prioctl.systems.safety import within
 from drake_prioctl.tasks import TaskKinematics
 
 
@@ -188,6 +189,9 @@ class TaskHierarchy(LeafSystem):
         q_reference: configuration used to choose the Ott column splits, (nq,).
         method: "ott" (continuous) or "svd".
         damping: damped-least-squares λ of Remark 4 (0 = exact).
+        sigma_start, sigma_end: the singularity handling of `prioritize` (0 = off): directions
+            of a level whose relative σ falls below `sigma_start` leave the task smoothly, and are
+            gone below `sigma_end`; each `Level.sigma` reports the level's relative σ_min.
     """
 
     def __init__(
@@ -198,8 +202,11 @@ class TaskHierarchy(LeafSystem):
         q_reference,
         method: str = "ott",
         damping: float = 0.0,
+        sigma_start: float = 0.0,
+        sigma_end: float = 0.0,
     ):
         super().__init__()
+        self._sigma = dict(sigma_start=float(sigma_start), sigma_end=float(sigma_end))
         self._plant = plant
         self._levels = tuple(tuple(level) for level in _stack_levels(levels))
         self._method = method
@@ -214,7 +221,11 @@ class TaskHierarchy(LeafSystem):
         plant.SetPositions(self._ctx, q_reference)
         M = plant.CalcMassMatrix(self._ctx)
         jacobians = [self._jacobian(level, self._ctx) for level in self._levels]
-        self._columns = prioritize(M, jacobians, method=method, damping=self._damping).columns
+        if self._sigma["sigma_start"] > 0.0:
+            self._check_structural_rank(plant, q_reference, method)
+        self._columns = prioritize(
+            M, jacobians, method=method, damping=self._damping, **self._sigma
+        ).columns
         self._dynamics_input = self.DeclareAbstractInputPort(
             "arm_dynamics", AbstractValue.Make(None)
         )
@@ -223,6 +234,30 @@ class TaskHierarchy(LeafSystem):
             lambda: AbstractValue.Make(None),
             self._calc_snapshot,
             prerequisites_of_calc={self.input_port_ticket(self._dynamics_input.get_index())},
+        )
+
+    def _check_structural_rank(self, plant, q_reference, method) -> None:
+        """Refuse a stack that is rank-deficient everywhere (dependent rows, e.g. a duplicated
+        task): the singularity handling is for configurations, not for a stack that cannot be
+        prioritized. A stack singular at `q_reference` only (a singular start) is accepted."""
+        ctx = plant.CreateDefaultContext()
+        errors = []
+        offset = 0.1 * np.sin(np.arange(1, q_reference.size + 1))  # a generic nearby config
+        for q in (q_reference, q_reference + offset):
+            plant.SetPositions(ctx, q)
+            try:
+                prioritize(
+                    plant.CalcMassMatrix(ctx),
+                    [self._jacobian(level, ctx) for level in self._levels],
+                    method=method,
+                    damping=self._damping,
+                )
+                return
+            except HierarchyError as e:
+                errors.append(e)
+        raise HierarchyError(
+            f"{errors[0]}; the stack is rank-deficient at nearby configurations too, so its rows "
+            "depend on each other (not a singularity the handling could leave)"
         )
 
     def _jacobian(self, level, context) -> np.ndarray:
@@ -261,6 +296,7 @@ class TaskHierarchy(LeafSystem):
             method=self._method,
             damping=self._damping,
             nullspace_dot=False,
+            **self._sigma,
             check=False,  # shapes fixed and validated at construction; inputs from the plant
         )
         bias = [np.concatenate([k.bias for k in kinematics[0]])]
@@ -271,6 +307,34 @@ class TaskHierarchy(LeafSystem):
 
     def _calc_snapshot(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.compute(self._dynamics_input.Eval(context)))
+
+
+def bounded(command: np.ndarray, limit: float) -> np.ndarray:
+    """`command` scaled down to norm `limit` when longer (limit 0: unchanged); direction kept."""
+    if limit <= 0.0:
+        return command
+    norm = float(np.linalg.norm(command))
+    return command * (limit / norm) if norm > limit else command
+
+
+def saturated_command(
+    kp: np.ndarray,
+    kd: np.ndarray,
+    error: np.ndarray,
+    xdot: np.ndarray,
+    max_velocity: float,
+    max_acceleration: float,
+) -> np.ndarray:
+    """kp e − kd ẋ written as kd (v_d − ẋ), v_d = (kp/kd) e bounded to |v_d| ≤ max_velocity.
+
+    Identical to eqs 24–25 while |v_d| is within the bound (the shipped cases), so a far target
+    is approached at a bounded speed instead of with a huge acceleration; the result is then
+    bounded to |ẍ_c| ≤ max_acceleration. 0 turns a bound off.
+    """
+    v_d = (kp / kd) * error
+    if max_velocity > 0.0:
+        v_d = bounded(v_d, max_velocity)
+    return bounded(kd * (v_d - xdot), max_acceleration)
 
 
 class TaskLevelController(LeafSystem):
@@ -304,6 +368,15 @@ class TaskLevelController(LeafSystem):
         num_velocities: nv of the robot.
         compensate: add the observer term.
         time_step: the controller period [s], for the force integral.
+        singular_damping: b_s [1/s]: near a singularity, the directions the hierarchy takes from
+            the task are damped instead, −b_s J̄_iᵀ D ẋ̄_i with D = `Level.singular_damping`
+            (an inertia, zero away from singularities): passive, bounded, and only there.
+        max_velocity, max_acceleration: bounds on the commanded speed (kp/kd) e and on |ẍ_c| of
+            each position or orientation task [m/s, m/s²; rad/s, rad/s² for orientation] (0 =
+            none), see `saturated_command`: a far target cannot demand more than the limits allow.
+        torque_limit: (nv,) bound on |τ_j| of this level's torque [Nm] (None: none); a larger
+            torque is scaled down as a whole, which keeps it in the range of J̄_iᵀ and so does
+            not disturb the levels above (eq 13).
     """
 
     def __init__(
@@ -314,8 +387,16 @@ class TaskLevelController(LeafSystem):
         num_velocities: int,
         compensate: bool = True,
         time_step: float = 1e-3,
+        singular_damping: float = 0.0,
+        max_velocity: float = 0.0,
+        max_acceleration: float = 0.0,
+        torque_limit=None,
     ):
         super().__init__()
+        self._max_velocity = float(max_velocity)
+        self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        self._singular_damping = float(singular_damping)
+        self._max_acceleration = float(max_acceleration)
         self._level = int(level)
         self._tasks = tuple(tasks)
         dims = [t.dim for t in self._tasks]
@@ -385,6 +466,17 @@ class TaskLevelController(LeafSystem):
         for i, (task, kin, xd) in enumerate(zip(self._tasks, kinematics, xdot_bar, strict=True)):
             if task.kind == "force":
                 out.append(task.command(kin, xd, force, integrals[i]))
+            elif self._max_velocity > 0.0 or self._max_acceleration > 0.0:
+                out.append(
+                    saturated_command(
+                        task.kp,
+                        task.kd,
+                        task.error(kin),
+                        xd,
+                        self._max_velocity,
+                        self._max_acceleration,
+                    )
+                )
             else:
                 out.append(task.command(kin, xd))
         return np.concatenate(out)
@@ -403,7 +495,10 @@ class TaskLevelController(LeafSystem):
             f -= level.Lambda @ (level.Jbar_Minv @ r)
         for i in self._force_tasks:
             f[self._slices[i]] += self._tasks[i].measured(force)
-        return level.Jbar.T @ f
+        if level.singular_damping is not None and self._singular_damping > 0.0:
+            f -= self._singular_damping * (level.singular_damping @ snapshot.xdot_bar[self._level])
+        tau = level.Jbar.T @ f
+        return tau if self._torque_limit is None else within(tau, self._torque_limit)
 
     def _force(self, context: Context):
         if self._force_input is None:

@@ -1,0 +1,194 @@
+"""The safety layer between the controller and the robot: a torque limiter that keeps priority.
+
+The per-tick math is in pure numpy functions (`limit_torque`), which the LeafSystems call.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
+
+from drake_prioctl.errors import ConfigError
+
+
+def _max_scale(base: np.ndarray, term: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The largest α ∈ [0, 1] with lo ≤ base + α term ≤ hi on every joint; −1 if α = 0 fails.
+
+    The constraint is linear in α, so each joint gives an interval of α; their intersection with
+    [0, 1] is an interval [a, b] and b is returned when a ≤ b.
+    """
+    if np.any(base < lo) or np.any(base > hi):
+        return -1.0
+    alpha = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(term > 0.0, (hi - base) / term, np.inf)
+        down = np.where(term < 0.0, (lo - base) / term, np.inf)
+    alpha = min(alpha, float(up.min()), float(down.min()))
+    return max(alpha, 0.0)
+
+
+def within(tau: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """`tau` scaled down (direction kept) so that |τ_j| ≤ limit_j on every joint."""
+    ratio = float(np.max(np.abs(tau) / limit))
+    return tau / ratio if ratio > 1.0 else tau
+
+
+def limit_torque(
+    base: np.ndarray,
+    terms: list[np.ndarray],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    effort: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The applied torque within [lo, hi], shedding `terms` from the last one to the first.
+
+    `base` (nv,) is never shed (gravity and Coriolis compensation); `terms` are the torques in
+    priority order, highest first (level 1, …, level l−1, then the null space). While the demand
+    base + Σ terms leaves the box, the last term still in is scaled down (to zero if need be)
+    before the one above it is touched: the null space goes first, then the lowest level, level 1
+    last. A term scaled by α keeps its direction, so the levels above it are not disturbed
+    (J̄_iᵀ of different levels are dynamically decoupled, eq 14). If even `base` alone leaves the
+    box, each joint is clipped: the final guard. When the box is the rate limit's (`effort`
+    given, the box inside [−effort, effort]) and `base` alone leaves it, the terms are shed
+    against the effort limits only and the result is clipped to the box, so that a torque that
+    may not change fast enough keeps its priority structure as far as it can.
+
+    Returns (applied torque, the scale α of each term, whether joints had to be clipped).
+    """
+    if effort is not None and (np.any(base < lo) or np.any(base > hi)):
+        kept, scales, _ = limit_torque(base, terms, -effort, effort)
+        return np.clip(kept, lo, hi), scales, True
+    scales = np.ones(len(terms))
+    kept = base + sum(terms) if terms else base.copy()
+    if np.all(kept >= lo) and np.all(kept <= hi):
+        return kept, scales, False
+    for k in range(len(terms) - 1, -1, -1):
+        below = base + sum(terms[:k]) if k else base
+        alpha = _max_scale(below, terms[k], lo, hi)
+        if alpha >= 0.0:
+            scales[k] = alpha
+            return below + alpha * terms[k], scales, False
+        scales[k] = 0.0
+    return np.clip(base, lo, hi), scales, True
+
+
+class TorqueLimiter(LeafSystem):
+    """Effort and rate limits on the commanded torque that shed the lowest priority first.
+
+    The demand is τ_d = base + Σ_k w_k term_k with w_k = `task_weight_commanded` (1 when not
+    connected; the safety supervisor lowers it in its fallback); `limit_torque` brings it within
+    [max(−τ_max, τ_prev − ρ h), min(τ_max, τ_prev + ρ h)], where τ_prev is the torque the plant
+    applied over the last step (`actuation_measured`, kept in the discrete state by the periodic
+    update; the output does not feed through it) and ρ the rate limit. The first tick has no
+    τ_prev: the rate limit starts from the first tick's command, so holding gravity at t = 0 is
+    not clipped.
+
+    .. pydrake_system::
+
+        name: TorqueLimiter
+        input_ports:
+        - base_generalized_force_commanded
+        - term_1_generalized_force_commanded
+        - ...
+        - term_m_generalized_force_commanded
+        - task_weight_commanded
+        - actuation_measured
+        output_ports:
+        - generalized_force_commanded
+        - generalized_force_desired
+        - limiting_estimated
+
+    `limiting_estimated` is [α_1 … α_m, clipped]: the scale of each term and 1 when the final
+    per-joint guard acted.
+
+    Args:
+        num_velocities: nv.
+        num_terms: m, the shed-able terms in priority order (the levels, then the null space).
+        effort: τ_max per joint [Nm], (nv,).
+        rate: ρ per joint [Nm/s], (nv,); 0 for no rate limit.
+        time_step: the controller period h [s].
+    """
+
+    def __init__(self, *, num_velocities: int, num_terms: int, effort, rate, time_step: float):
+        super().__init__()
+        n = int(num_velocities)
+        self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
+        self._rate = np.broadcast_to(np.asarray(rate, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(self._effort)) or np.any(self._effort <= 0):
+            raise ConfigError("limits.effort", list(effort), f"{n} positive limits [Nm]")
+        if not np.all(np.isfinite(self._rate)) or np.any(self._rate < 0):
+            raise ConfigError("limits.rate", list(rate), f"{n} non-negative limits")
+        self._step = self._rate * float(time_step)  # the largest change in one tick [Nm]
+        self._h = float(time_step)
+        self.effort = self._effort
+        self.rate = self._rate
+        self._base = self.DeclareVectorInputPort("base_generalized_force_commanded", n)
+        self._terms = [
+            self.DeclareVectorInputPort(f"term_{k + 1}_generalized_force_commanded", n)
+            for k in range(int(num_terms))
+        ]
+        self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
+        self._applied = self.DeclareVectorInputPort("actuation_measured", n)
+        # [τ_prev (nv), started (1)]
+        self._previous = self.DeclareDiscreteState(n + 1)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+        tickets = {self.input_port_ticket(p.get_index()) for p in [self._base, *self._terms]}
+        tickets |= {
+            self.input_port_ticket(self._weight.get_index()),
+            self.discrete_state_ticket(self._previous),
+        }
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded", n, self._calc_applied, prerequisites_of_calc=tickets
+        )
+        self.DeclareVectorOutputPort(
+            "generalized_force_desired", n, self._calc_demand, prerequisites_of_calc=tickets
+        )
+        self.DeclareVectorOutputPort(
+            "limiting_estimated",
+            len(self._terms) + 1,
+            self._calc_limiting,
+            prerequisites_of_calc=tickets,
+        )
+        self._cache = self.DeclareCacheEntry(
+            "limited",
+            ValueProducer(allocate=lambda: AbstractValue.Make(None), calc=self._calc_limited),
+            prerequisites_of_calc=tickets,
+        )
+
+    def box(self, previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds [lo, hi] of this tick, (nv,) each, from the discrete state."""
+        n = self._effort.size
+        lo, hi = -self._effort, self._effort.copy()
+        if previous[n] > 0.5:
+            rated = self._step > 0.0
+            tau = previous[:n]
+            lo = np.where(rated, np.maximum(lo, tau - self._step), lo)
+            hi = np.where(rated, np.minimum(hi, tau + self._step), hi)
+        return lo, hi
+
+    def _inputs(self, context: Context):
+        weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
+        base = self._base.Eval(context)
+        terms = [weight * p.Eval(context) for p in self._terms]
+        return base, terms
+
+    def _calc_limited(self, context: Context, value) -> None:
+        base, terms = self._inputs(context)
+        lo, hi = self.box(context.get_discrete_state(self._previous).get_value())
+        demand = base + sum(terms) if terms else base
+        applied, scales, clipped = limit_torque(base, terms, lo, hi, self._effort)
+        value.set_value((demand, applied, np.append(scales, float(clipped))))
+
+    def _limited(self, context: Context):
+        return self._cache.Eval(context)
+
+    def _calc_applied(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._limited(context)[1])
+
+    def _calc_demand(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._limited(context)[0])
+
+    def _calc_limiting(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._limited(context)[2])
+
+    def _update(self, context: Context, discrete_state) -> None:
+        discrete_state.set_value(self._previous, np.append(self._applied.Eval(context), 1.0))
