@@ -24,7 +24,7 @@ from drake_prioctl.systems.controller import (
 )
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
-from drake_prioctl.systems.safety import TorqueLimiter
+from drake_prioctl.systems.safety import SafetySupervisor, TorqueLimiter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
@@ -239,6 +239,46 @@ def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
     return np.broadcast_to(effort, (n,)).copy()
 
 
+def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
+    """The §5.4 SafetySupervisor ("supervisor"): it weights the limiter's task terms and adds
+    its fallback impedance to the never-shed base ("base_sum" = compensation + fallback), whose
+    output port is returned."""
+    n = plant.num_velocities()
+    sup = s.safety
+    supervisor = builder.AddNamedSystem(
+        "supervisor",
+        SafetySupervisor(
+            num_velocities=n,
+            effort=effort,
+            engage=sup.engage,
+            release=sup.release,
+            dwell=sup.dwell,
+            blend=sup.blend,
+            stiffness=np.broadcast_to(np.asarray(sup.stiffness, dtype=float), (n,)),
+            damping=sup.damping,
+            time_step=s.time_step,
+        ),
+    )
+    systems["supervisor"] = supervisor
+    builder.Connect(plant.get_state_output_port(), supervisor.GetInputPort("state_estimated"))
+    builder.Connect(
+        systems["observer"].get_output_port(),
+        supervisor.GetInputPort("external_generalized_force_estimated"),
+    )
+    builder.Connect(
+        supervisor.GetOutputPort("task_weight_commanded"),
+        limiter.GetInputPort("task_weight_commanded"),
+    )
+    base = builder.AddNamedSystem("base_sum", Adder(2, n))
+    systems["base_sum"] = base
+    builder.Connect(
+        systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded"),
+        base.get_input_port(0),
+    )
+    builder.Connect(supervisor.GetOutputPort("generalized_force_commanded"), base.get_input_port(1))
+    return base.get_output_port()
+
+
 def add_limiter(
     builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, num_levels: int
 ) -> None:
@@ -265,10 +305,10 @@ def add_limiter(
         ),
     )
     systems["limiter"] = limiter
-    builder.Connect(
-        systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded"),
-        limiter.GetInputPort("base_generalized_force_commanded"),
-    )
+    base = systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded")
+    if s.safety.enabled:
+        base = add_supervisor(builder, plant, s, systems, effort, limiter)
+    builder.Connect(base, limiter.GetInputPort("base_generalized_force_commanded"))
     terms = [systems[f"level_{i + 1}"] for i in range(num_levels)] + [systems["nullspace"]]
     for k, term in enumerate(terms):
         builder.Connect(

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_prioctl.errors import PrioctlError
+from drake_prioctl.errors import PrioctlError, SimulationDiverged
 
 DIAGRAM_DIR = Path(__file__).resolve().parent.parent / "diagrams"
 #: How task errors are printed: SI unit of metrics.json → (scale, printed unit).
@@ -327,6 +327,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except SimulationDiverged as e:
+        out = getattr(args, "out", None)
+        print(
+            f"drake-prioctl: error: {e} (log, metrics and figures up to it were written"
+            + (f" to {out})" if out else ")"),
+            file=sys.stderr,
+        )
+        return 1
     except PrioctlError as e:
         print(f"drake-prioctl: error: {e}", file=sys.stderr)
         return 2

@@ -21,3 +21,18 @@ class ConfigError(PrioctlError, ValueError):
 
 class HierarchyError(PrioctlError, ValueError):
     """The task stack cannot be prioritized: no null space left, or a level is rank-deficient."""
+
+
+class SimulationDiverged(PrioctlError):
+    """The simulation failed: a non-finite torque or state, or a Drake solver failure.
+
+    `t` is the simulated time of the failure [s], `reason` one line; `metrics` and `log` hold
+    the run up to the failure (also written to the output folder when there is one).
+    """
+
+    def __init__(self, t: float, reason: str, metrics: dict | None = None, log=None):
+        self.t = float(t)
+        self.reason = reason
+        self.metrics = metrics
+        self.log = log
+        super().__init__(f"simulation diverged at t = {self.t:.4f} s: {reason}")

@@ -21,9 +21,28 @@ import numpy as np  # noqa: E402
 _AXIS_COLOURS = {"x": "tab:red", "y": "tab:green", "z": "tab:blue"}
 
 
+#: Shading of the safety layer's intervals: the §5.4 fallback ("S") and singular levels ("σ").
+_SAFETY_COLOURS = {"S": "#f6d5d5", "σ": "#f8e7c4"}
+
+
+def _intervals(metrics: dict) -> list[dict]:
+    """The push intervals, then the fallback's and the singularity events' (safety layer)."""
+    out = list(metrics.get("intervals", []))
+    events = metrics.get("safety", {}).get("events", [])
+    engaged = [e["t"] for e in events if e["kind"] == "engage"]
+    released = [e["t"] for e in events if e["kind"] == "release"]
+    end = metrics.get("duration_s", 0.0)
+    for i, start in enumerate(engaged):
+        out.append({"label": "S", "start": start, "end": released[i] if i < len(released) else end})
+    for e in metrics.get("singularity", {}).get("events", []):
+        out.append({"label": "σ", "start": e["start"], "end": e["end"]})
+    return out
+
+
 def _shade(ax, intervals, label: bool) -> None:
     for iv in intervals:
         colour = "0.85" if iv["label"] != "I" else "#dfe8f5"
+        colour = _SAFETY_COLOURS.get(iv["label"], colour)
         ax.axvspan(iv["start"], iv["end"], color=colour, zorder=0, lw=0)
         if label:
             ax.text(
@@ -137,7 +156,7 @@ def plot_tasks(metrics: dict, log: dict, path: Path, other: tuple[dict, dict] | 
         len(rows), 1, figsize=(9, 1.9 * len(rows) + 0.8), sharex=True, squeeze=False
     )
     for ax, (task, cols, what) in zip(axes[:, 0], rows, strict=True):
-        _shade(ax, metrics.get("intervals", []), label=ax is axes[0, 0])
+        _shade(ax, _intervals(metrics), label=ax is axes[0, 0])
         err = log[f"error_level_{task['level']}"]
         on = " (observer on)" if metrics["observer"] else " (observer off)"
         _plot_task(ax, task, cols, what, t, err, "-", on if other else "")
@@ -160,7 +179,7 @@ def plot_torques(metrics: dict, log: dict, path: Path) -> None:
     n = r.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(9, 1.2 * n + 1.0), sharex=True)
     for j, ax in enumerate(axes):
-        _shade(ax, metrics.get("intervals", []), label=j == 0)
+        _shade(ax, _intervals(metrics), label=j == 0)
         ax.plot(t, truth[:, j], color="0.3", lw=1.6, label="pushes Σ JᵀF (truth)")
         ax.plot(t, r[:, j], color="tab:orange", lw=1.0, label="observer r (eq 21)")
         ax.set_ylabel(f"joint {j + 1}\n[Nm]", fontsize=8)
@@ -177,7 +196,7 @@ def plot_force(metrics: dict, log: dict, path: Path) -> None:
     """force.png: the measured force of the tool on the environment, per world axis."""
     t, f = log["t"], log["force"]
     fig, ax = plt.subplots(figsize=(9, 3.2))
-    _shade(ax, metrics.get("intervals", []), label=True)
+    _shade(ax, _intervals(metrics), label=True)
     for j, axis in enumerate("xyz"):
         ax.plot(t, f[:, j], color=_AXIS_COLOURS[axis], lw=1.0, label=f"f_{axis}")
     ax.set_xlabel("time [s]")
@@ -191,7 +210,7 @@ def plot_joints(metrics: dict, log: dict, path: Path) -> None:
     """joints.png: the joint trajectories, in degrees."""
     t, q = log["t"], log["q"]
     fig, ax = plt.subplots(figsize=(9, 3.6))
-    _shade(ax, metrics.get("intervals", []), label=True)
+    _shade(ax, _intervals(metrics), label=True)
     for j in range(q.shape[1]):
         ax.plot(t, np.degrees(q[:, j]), lw=1.0, label=f"q{j + 1}")
     ax.set_xlabel("time [s]")

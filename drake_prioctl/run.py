@@ -10,12 +10,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from drake_prioctl.builder import BuiltScenario, build_scenario
-from drake_prioctl.errors import ConfigError, PrioctlError
+from drake_prioctl.errors import ConfigError, SimulationDiverged
 from drake_prioctl.scenarios import Scenario, resolved
 
 
-class SimulationDiverged(PrioctlError):
-    """A non-finite torque or state appeared: the run stopped there."""
+def one_line(error: BaseException, limit: int = 200) -> str:
+    """The first line of an exception's message, shortened to `limit` characters."""
+    text = str(error).strip().splitlines()
+    line = text[0] if text else type(error).__name__
+    line = line.split(". ")[0].rstrip(".")  # Drake's solver messages: the first sentence
+    return line if len(line) <= limit else line[: limit - 1] + "…"
 
 
 def priority_residuals(hierarchy) -> tuple[float, float]:
@@ -67,6 +71,7 @@ class _Recorder:
             "tau_demand": [],
             "limiting": [],
             "sigma": [],
+            "safety": [],
         }
         self.sensor = sys.get("ft_sensor")
         if self.sensor is not None:
@@ -97,6 +102,8 @@ class _Recorder:
             self._torque = port(sys["torque_sum"])
             self._demand = self._torque
             self._limiting = None
+        supervisor = sys.get("supervisor")
+        self._safety = port(supervisor, "safety_state_estimated") if supervisor else None
         self._residual = port(sys["observer"])
         self._truth = port(sys["pushes"], "external_generalized_force")
         self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
@@ -115,7 +122,7 @@ class _Recorder:
         self.tick_s.append(time.perf_counter() - t0)
         x = self.plant.GetPositionsAndVelocities(self._plant_ctx)
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x))):
-            self.diverged = f"non-finite torque or state at t = {t:.3f} s"
+            self.diverged = "non-finite torque or state"
             return EventStatus.Failed(self.diagram, self.diverged)
         r = self._residual[0].Eval(self._residual[1])
         # Σ JᵀF is zero between pushes: skip the port (and its Jacobians) then.
@@ -132,6 +139,8 @@ class _Recorder:
         rows["tau_demand"].append(np.copy(self._demand[0].Eval(self._demand[1])))
         if self._limiting is not None:
             rows["limiting"].append(np.copy(self._limiting[0].Eval(self._limiting[1])))
+        if self._safety is not None:
+            rows["safety"].append(np.copy(self._safety[0].Eval(self._safety[1])))
         snapshot = self._snapshot[0].Eval(self._snapshot[1])
         rows["sigma"].append([lv.sigma for lv in snapshot.hierarchy.levels[:-1]])
         if self._force is not None:
@@ -187,6 +196,7 @@ def _task_metrics(
         out["peak_angle_during_pushes_deg"] = (
             float(np.degrees(norm[during].max())) if during.any() else 0.0
         )
+    out["final_error"] = float(norm[-1])
     out["peak_error"] = float(norm.max())
     out["peak_error_during_pushes"] = float(norm[during].max()) if during.any() else 0.0
     out["rms_error"] = float(np.sqrt(np.mean(norm**2)))
@@ -233,6 +243,8 @@ def compute_metrics(
     """The metrics of a run (see README): tasks, observer, null space, priority audit, speed."""
     s = built.scenario
     t = log["t"]
+    if t.size == 0:  # failed before the first tick was logged
+        return {"scenario": s.name, "robot": s.robot, "duration_s": 0.0, "wall_s": wall_s}
     during = _push_mask(built, t)
     metrics: dict = {
         "scenario": s.name,
@@ -294,7 +306,90 @@ def compute_metrics(
         "per_push": per_push,
     }
     metrics["priority_audit"] = {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
+    metrics.update(safety_metrics(built, log))
     return metrics
+
+
+def effort_of(built: BuiltScenario) -> np.ndarray:
+    """The torque limits the run used [Nm], (nv,)."""
+    limiter = built.systems.get("limiter")
+    return limiter.effort if limiter is not None else built.plant.GetEffortUpperLimits()
+
+
+def intervals_of(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) tick index of every run of True in `flags`."""
+    edges = np.diff(np.r_[0, flags.astype(int), 0])
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
+
+
+def safety_metrics(built: BuiltScenario, log: dict[str, np.ndarray]) -> dict:
+    """The `limits`, `singularity` and `safety` sections of metrics.json (see the README)."""
+    s = built.scenario
+    t = log["t"]
+    effort = effort_of(built)
+    out: dict = {}
+    demand, applied = log["tau_demand"], log["tau"]
+    limiting = log["limiting"]
+    limited = (
+        np.any(limiting[:, :-1] < 1.0, axis=1) | (limiting[:, -1] > 0.0)
+        if limiting.size
+        else np.zeros(t.size, dtype=bool)
+    )
+    rate = np.abs(np.diff(applied, axis=0)) / (np.diff(t)[:, None] * 1e3) if t.size > 1 else []
+    out["limits"] = {
+        "effort_Nm": [float(x) for x in effort],
+        "peak_demand_ratio": float(np.max(np.abs(demand) / effort)) if t.size else 0.0,
+        "peak_applied_ratio": float(np.max(np.abs(applied) / effort)) if t.size else 0.0,
+        "peak_rate_Nm_per_ms": float(np.max(rate)) if len(rate) else 0.0,
+        "saturated_fraction": float(np.mean(limited)) if t.size else 0.0,
+    }
+    sigma = log["sigma"]
+    events = []
+    if sigma.size and s.hierarchy.singular_start > 0:
+        for level in range(sigma.shape[1]):
+            for a, b in intervals_of(sigma[:, level] < s.hierarchy.singular_start):
+                events.append(
+                    {
+                        "level": level + 1,
+                        "start": float(t[a]),
+                        "end": float(t[b]),
+                        "min_sigma": float(sigma[a : b + 1, level].min()),
+                    }
+                )
+    out["singularity"] = {
+        "threshold": s.hierarchy.singular_start,
+        "events": sorted(events, key=lambda e: e["start"]),
+        "min_relative_sigma": [float(x) for x in sigma.min(axis=0)] if sigma.size else [],
+    }
+    state = log["safety"]
+    safety_events, fallback_s = [], 0.0
+    if state.size:
+        mode = state[:, 0] > 0.5
+        h = s.time_step
+        fallback_s = float(np.count_nonzero(mode) * h)
+        ratio = np.abs(log["r"]) / effort
+        for a, b in intervals_of(mode):
+            joint = int(state[a, 3])
+            safety_events.append(
+                {
+                    "t": float(state[a, 2]),
+                    "kind": "engage",
+                    "joint": joint + 1,
+                    "value": float(state[a, 4]),
+                }
+            )
+            if b + 1 < t.size:
+                j = int(np.argmax(ratio[b + 1]))
+                safety_events.append(
+                    {
+                        "t": float(t[b + 1]),
+                        "kind": "release",
+                        "joint": j + 1,
+                        "value": float(log["r"][b + 1, j]),
+                    }
+                )
+    out["safety"] = {"events": safety_events, "fallback_s": fallback_s}
+    return out
 
 
 def prepare_output(out_dir: str | Path | None) -> Path | None:
@@ -361,14 +456,19 @@ def simulate(
         simulator.set_target_realtime_rate(1.0)
     if meshcat is not None and out is not None and replay:
         meshcat.StartRecording(frames_per_second=32.0)
-    simulator.Initialize()
     wall0 = time.perf_counter()
+    failure = None
     try:
-        simulator.AdvanceTo(s.duration)
-    except RuntimeError as e:
-        if recorder.diverged:
-            raise SimulationDiverged(recorder.diverged) from e
-        raise
+        # A diverging state overflows numpy inside the systems: the monitor and the except
+        # below report it, in one line, instead of the warnings.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            simulator.Initialize()
+            simulator.AdvanceTo(s.duration)
+    except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+        # Drake's solver failures (e.g. "The Hessian of the momentum cost ... is NaN") arrive as
+        # RuntimeError; the monitor's own stop carries its reason.
+        t_fail = simulator.get_context().get_time()
+        failure = (t_fail, recorder.diverged or one_line(e), e)
     wall = time.perf_counter() - wall0
     if meshcat is not None and out is not None and replay:
         meshcat.StopRecording()
@@ -376,11 +476,15 @@ def simulate(
         (out / "replay.html").write_text(meshcat.StaticHtml())
     log = recorder.arrays()
     metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
+    if failure is not None:
+        metrics["diverged"] = {"t": failure[0], "reason": failure[1]}
     if out is not None:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         np.savez_compressed(out / "log.npz", **log)
-        if figures:
+        if figures and log["t"].size >= 2:
             from drake_prioctl.figures import write_figures
 
             write_figures(metrics, log, out)
+    if failure is not None:
+        raise SimulationDiverged(failure[0], failure[1], metrics, log) from failure[2]
     return metrics, log

@@ -129,8 +129,8 @@ class HierarchyConfig:
 
     method: str = "ott"
     damping: float = 0.0
-    singular_start: float = 0.02
-    singular_end: float = 0.005
+    singular_start: float = 0.05
+    singular_end: float = 0.01
     singular_damping: float = 20.0
 
 
@@ -160,8 +160,31 @@ class LimitsConfig:
     effort: list[float] = dataclasses.field(default_factory=list)
     rate: list[float] = dataclasses.field(default_factory=lambda: [1.0])
     task_velocity: float = 0.5
-    task_acceleration: float = 30.0
-    level_share: float = 0.3
+    task_acceleration: float = 5.0
+    level_share: float = 0.5
+
+
+@dataclasses.dataclass
+class SafetyConfig:
+    """The fallback of §5.4: compliant joint impedance when the observer sees a large torque.
+
+    Args:
+        enabled: supervise (on by default; needs `limits.enabled`).
+        engage: switch to the fallback when any |r_j| passes this fraction of its torque limit.
+        release: the tasks resume once every |r_j| has stayed below this fraction ...
+        dwell: ... for this long [s].
+        blend: duration of the smooth hand-over, both ways [s].
+        stiffness: K of the fallback's joint impedance [Nm/rad], one value or one per joint.
+        damping: B of the fallback [Nm s/rad].
+    """
+
+    enabled: bool = True
+    engage: float = 0.25
+    release: float = 0.1
+    dwell: float = 0.5
+    blend: float = 0.05
+    stiffness: list[float] = dataclasses.field(default_factory=lambda: [150.0])
+    damping: float = 15.0
 
 
 @dataclasses.dataclass
@@ -212,6 +235,7 @@ class Scenario:
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     robot_variants: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
     limits: LimitsConfig = dataclasses.field(default_factory=LimitsConfig)
+    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -350,6 +374,18 @@ def _check_safety(s: Scenario, n: int) -> None:
             raise ConfigError(f"limits.{name}", value, "a number >= 0")
     if not (np.isfinite(lim.level_share) and 0 <= lim.level_share <= 1):
         raise ConfigError("limits.level_share", lim.level_share, "a fraction in [0, 1]")
+    sup = s.safety
+    if not (np.isfinite(sup.engage) and 0 < sup.engage):
+        raise ConfigError("safety.engage", sup.engage, "a positive fraction of the torque limits")
+    if not (np.isfinite(sup.release) and 0 < sup.release < sup.engage):
+        raise ConfigError("safety.release", sup.release, f"in (0, safety.engage = {sup.engage})")
+    for name in ("dwell", "blend", "damping"):
+        value = getattr(sup, name)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"safety.{name}", value, "a number >= 0")
+    K = np.asarray(sup.stiffness, dtype=float)
+    if K.size not in (1, n) or not np.all(np.isfinite(K)) or np.any(K < 0):
+        raise ConfigError("safety.stiffness", sup.stiffness, f"one or {n} numbers >= 0 [Nm/rad]")
 
 
 def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
@@ -381,6 +417,7 @@ __all__ = [
     "NullSpaceConfig",
     "ObserverConfig",
     "PushConfig",
+    "SafetyConfig",
     "Scenario",
     "SensorConfig",
     "TaskConfig",

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from drake_prioctl.cli import main
+from drake_prioctl.scenarios import scenario_names
 
 REQUIRED = {
     "scenario",
@@ -59,7 +60,7 @@ def test_diagram_command(tmp_path):
         assert f"name={name}" in dot
 
 
-@pytest.mark.parametrize("name", ["case1", "case2", "case3"])
+@pytest.mark.parametrize("name", scenario_names())
 def test_committed_diagram_matches_code(tmp_path, name):
     """diagrams/<case>.dot is what the code generates (regenerate with `make diagrams`)."""
     assert main(["diagram", name, "--out", str(tmp_path)]) == 0

@@ -11,7 +11,7 @@ import pytest
 from drake_prioctl.cli import Progress, main
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
-from drake_prioctl.scenarios import load_scenario
+from drake_prioctl.scenarios import load_scenario, scenario_names
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +171,8 @@ def test_list_shows_every_case(capsys):
     """`list` gives one line per shipped scenario."""
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [line.split()[0] for line in lines] == ["case1", "case2", "case3"]
+    assert [line.split()[0] for line in lines] == scenario_names()
+    assert {"case1", "case2", "case3", "safety_stop", "singular_reach"} <= set(scenario_names())
 
 
 def test_progress_is_quiet_off_a_terminal():

@@ -54,13 +54,13 @@ def limit_torque(
 
     Returns (applied torque, the scale α of each term, whether joints had to be clipped).
     """
-    if effort is not None and (np.any(base < lo) or np.any(base > hi)):
-        kept, scales, _ = limit_torque(base, terms, -effort, effort)
-        return np.clip(kept, lo, hi), scales, True
     scales = np.ones(len(terms))
     kept = base + sum(terms) if terms else base.copy()
     if np.all(kept >= lo) and np.all(kept <= hi):
         return kept, scales, False
+    if effort is not None and (np.any(base < lo) or np.any(base > hi)):
+        kept, scales, _ = limit_torque(base, terms, -effort, effort)
+        return np.clip(kept, lo, hi), scales, True
     for k in range(len(terms) - 1, -1, -1):
         below = base + sum(terms[:k]) if k else base
         alpha = _max_scale(below, terms[k], lo, hi)
@@ -192,3 +192,155 @@ class TorqueLimiter(LeafSystem):
 
     def _update(self, context: Context, discrete_state) -> None:
         discrete_state.set_value(self._previous, np.append(self._applied.Eval(context), 1.0))
+
+
+# The supervisor's discrete state, by slot: mode (0 tasks, 1 fallback), β (blend, 0 → 1),
+# calm time [s], then the last engagement: time, joint, value; then q_hold (nv).
+_MODE, _BLEND, _CALM, _T, _JOINT, _VALUE, _HOLD = range(7)
+
+
+def supervise(
+    memory: np.ndarray,
+    q: np.ndarray,
+    ratio: np.ndarray,
+    residual: np.ndarray,
+    t: float,
+    h: float,
+    engage: float,
+    release: float,
+    dwell: float,
+    blend: float,
+) -> np.ndarray:
+    """One tick of the §5.4 supervisor: the next discrete state from this one (pure).
+
+    `ratio` (nv,) is |r_j| / τ_max,j. A joint above `engage` switches to the fallback at once,
+    holding the configuration q of this tick; the fallback is left once every joint has stayed
+    below `release` for `dwell` seconds. β moves toward the mode at 1/`blend` per second, so
+    the hand-over both ways is a ramp, not a jump.
+    """
+    m = memory.copy()
+    if m[_MODE] < 0.5:
+        j = int(np.argmax(ratio))
+        if ratio[j] > engage:
+            m[_MODE], m[_CALM], m[_T], m[_JOINT], m[_VALUE] = 1.0, 0.0, t, j, residual[j]
+            m[_HOLD:] = q
+    else:
+        m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
+        if m[_CALM] >= dwell - 1e-12:
+            m[_MODE], m[_CALM] = 0.0, 0.0
+    step = h / blend if blend > 0.0 else 1.0
+    m[_BLEND] = float(np.clip(m[_BLEND] + (step if m[_MODE] > 0.5 else -step), 0.0, 1.0))
+    return m
+
+
+class SafetySupervisor(LeafSystem):
+    """The fallback of §5.4: compliant joint impedance in the full joint space when the
+    observer's estimate of the external torque passes a limit.
+
+    Each tick `supervise` compares |r_j| with `engage` τ_max,j (a fraction of the torque limits).
+    Past it, the tasks are handed over within one tick to K (q_hold − q) − B q̇ through all joints,
+    holding the configuration of that tick, with β ramping over `blend` seconds:
+    `task_weight_commanded` = 1 − β multiplies every task term in the `TorqueLimiter`, and
+    `generalized_force_commanded` = β (K (q_hold − q) − B q̇) is added to its base. When every
+    |r_j| has stayed below `release` τ_max,j for `dwell` seconds, β ramps back to 0 and the tasks
+    re-approach their targets from where the arm is, through their bounded commands — no jump.
+    All of it lives in the discrete state.
+
+    .. pydrake_system::
+
+        name: SafetySupervisor
+        input_ports:
+        - state_estimated
+        - external_generalized_force_estimated
+        output_ports:
+        - task_weight_commanded
+        - generalized_force_commanded
+        - safety_state_estimated
+
+    `safety_state_estimated` is [mode, β, time, joint, value] of the last engagement.
+
+    Args:
+        num_velocities: nv (= nq for the arm).
+        effort: τ_max per joint [Nm], (nv,).
+        engage, release: thresholds as fractions of τ_max (release < engage).
+        dwell: time below `release` before the tasks resume [s].
+        blend: duration of the hand-over ramp [s].
+        stiffness: K per joint [Nm/rad], (nv,).
+        damping: B [Nm s/rad].
+        time_step: the controller period [s].
+    """
+
+    def __init__(
+        self,
+        *,
+        num_velocities: int,
+        effort,
+        engage: float,
+        release: float,
+        dwell: float,
+        blend: float,
+        stiffness,
+        damping: float,
+        time_step: float,
+    ):
+        super().__init__()
+        n = int(num_velocities)
+        self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
+        self._K = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,)).copy()
+        self._B = float(damping)
+        self._h = float(time_step)
+        self._args = dict(engage=engage, release=release, dwell=dwell, blend=blend)
+        self.effort = self._effort
+        self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
+        self._residual = self.DeclareVectorInputPort("external_generalized_force_estimated", n)
+        self._memory = self.DeclareDiscreteState(_HOLD + n)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+        memory_ticket = {self.discrete_state_ticket(self._memory)}
+        self.DeclareVectorOutputPort(
+            "task_weight_commanded", 1, self._calc_weight, prerequisites_of_calc=memory_ticket
+        )
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded",
+            n,
+            self._calc_torque,
+            prerequisites_of_calc=memory_ticket | {self.input_port_ticket(self._state.get_index())},
+        )
+        self.DeclareVectorOutputPort(
+            "safety_state_estimated", 5, self._calc_state, prerequisites_of_calc=memory_ticket
+        )
+
+    def _memory_value(self, context: Context) -> np.ndarray:
+        return context.get_discrete_state(self._memory).get_value()
+
+    def _calc_weight(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector([1.0 - self._memory_value(context)[_BLEND]])
+
+    def _calc_torque(self, context: Context, output: BasicVector) -> None:
+        m = self._memory_value(context)
+        x = self._state.Eval(context)
+        n = self._effort.size
+        if m[_BLEND] <= 0.0:
+            output.SetFromVector(np.zeros(n))
+            return
+        q, v = x[:n], x[n:]
+        output.SetFromVector(m[_BLEND] * (self._K * (m[_HOLD:] - q) - self._B * v))
+
+    def _calc_state(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(
+            self._memory_value(context)[:_HOLD][[_MODE, _BLEND, _T, _JOINT, _VALUE]]
+        )
+
+    def _update(self, context: Context, discrete_state) -> None:
+        x = self._state.Eval(context)
+        r = self._residual.Eval(context)
+        n = self._effort.size
+        memory = supervise(
+            self._memory_value(context),
+            x[:n],
+            np.abs(r) / self._effort,
+            r,
+            context.get_time(),
+            self._h,
+            **self._args,
+        )
+        discrete_state.set_value(self._memory, memory)
