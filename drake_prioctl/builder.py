@@ -158,9 +158,9 @@ def add_controller(
                 compensate=s.observer.compensate,
                 time_step=s.time_step,
                 singular_damping=s.hierarchy.singular_damping,
-                max_velocity=s.limits.task_velocity if s.limits.enabled else 0.0,
-                max_acceleration=s.limits.task_acceleration if s.limits.enabled else 0.0,
+                **task_bounds(s),
                 torque_limit=level_limit,
+                slow_sigma=5.0 * s.hierarchy.singular_start,
             ),
         )
         builder.Connect(
@@ -228,6 +228,18 @@ def add_controller(
     )
     add_limiter(builder, plant, s, systems, len(levels))
     return systems
+
+
+def task_bounds(s: Scenario) -> dict[str, float]:
+    """The bounded task commands of `limits` as TaskLevelController arguments (0: none)."""
+    lim = s.limits
+    on = 1.0 if lim.enabled else 0.0
+    return {
+        "max_velocity": on * lim.task_velocity,
+        "max_acceleration": on * lim.task_acceleration,
+        "max_angular_velocity": on * lim.task_angular_velocity,
+        "max_angular_acceleration": on * lim.task_angular_acceleration,
+    }
 
 
 def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:

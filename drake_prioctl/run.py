@@ -475,7 +475,8 @@ def simulate(
         meshcat.PublishRecording()
         (out / "replay.html").write_text(meshcat.StaticHtml())
     log = recorder.arrays()
-    metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged log may hold huge values
+        metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
     if failure is not None:
         metrics["diverged"] = {"t": failure[0], "reason": failure[1]}
     if out is not None:

@@ -147,10 +147,13 @@ class LimitsConfig:
             limits.
         rate: |dτ/dt| limit [Nm/ms], one value or one per joint; it starts from the first
             tick's command. 0: no rate limit.
-        task_velocity: bound on the speed (kp/kd)·e that a position or orientation task commands
-            [m/s, rad/s]: a far target is approached at this speed at most; 0: unbounded.
-        task_acceleration: bound on |ẍ_c| of each position or orientation task [m/s², rad/s²];
-            0: unbounded.
+        task_velocity: bound on the speed (kp/kd)·e that a position task commands
+            [m/s, rad/s]: a far target is approached at this speed at most; 0: unbounded. Below
+            a relative σ of 5 × hierarchy.singular_start this bound shrinks with the level's σ,
+            to a fifth of it at most, so a singularity is approached slowly.
+        task_acceleration: bound on |ẍ_c| of each position task [m/s²]; 0: unbounded.
+        task_angular_velocity, task_angular_acceleration: the same two bounds for orientation
+            tasks, on the rate of ε (≈ half the angle) [rad/s, rad/s²].
         level_share: each task level's torque is scaled down, as a whole, to within this
             fraction of the effort limits (keeps it in the range of J̄_iᵀ, hence the priority);
             0: no bound.
@@ -161,6 +164,8 @@ class LimitsConfig:
     rate: list[float] = dataclasses.field(default_factory=lambda: [1.0])
     task_velocity: float = 0.5
     task_acceleration: float = 5.0
+    task_angular_velocity: float = 4.0
+    task_angular_acceleration: float = 20.0
     level_share: float = 0.5
 
 
@@ -368,7 +373,12 @@ def _check_safety(s: Scenario, n: int) -> None:
         ):
             what = "positive" if name == "effort" else "non-negative"
             raise ConfigError(f"limits.{name}", value, f"one or {n} {what} numbers")
-    for name in ("task_velocity", "task_acceleration"):
+    for name in (
+        "task_velocity",
+        "task_acceleration",
+        "task_angular_velocity",
+        "task_angular_acceleration",
+    ):
         value = getattr(lim, name)
         if not (np.isfinite(value) and value >= 0):
             raise ConfigError(f"limits.{name}", value, "a number >= 0")

@@ -372,8 +372,15 @@ class TaskLevelController(LeafSystem):
             the task are damped instead, −b_s J̄_iᵀ D ẋ̄_i with D = `Level.singular_damping`
             (an inertia, zero away from singularities): passive, bounded, and only there.
         max_velocity, max_acceleration: bounds on the commanded speed (kp/kd) e and on |ẍ_c| of
-            each position or orientation task [m/s, m/s²; rad/s, rad/s² for orientation] (0 =
-            none), see `saturated_command`: a far target cannot demand more than the limits allow.
+            each position task [m/s, m/s²] (0 = none), see `saturated_command`: a far target
+            cannot demand more than the limits allow.
+        max_angular_velocity, max_angular_acceleration: the same for orientation tasks, on the
+            rate of ε (≈ half the angle) [rad/s, rad/s²].
+        slow_sigma, slowest: below relative σ `slow_sigma` the speed bound of the position tasks
+            shrinks in proportion to the level's σ, down to the fraction `slowest` of it (0: no
+            slowing): near a singularity the same task speed needs joint speeds growing as 1/σ.
+            (Orientation tasks are not slowed: a level mixing rotation and position rows has a
+            low relative σ from its units alone, as Case II's level 1, about 0.056.)
         torque_limit: (nv,) bound on |τ_j| of this level's torque [Nm] (None: none); a larger
             torque is scaled down as a whole, which keeps it in the range of J̄_iᵀ and so does
             not disturb the levels above (eq 13).
@@ -390,13 +397,21 @@ class TaskLevelController(LeafSystem):
         singular_damping: float = 0.0,
         max_velocity: float = 0.0,
         max_acceleration: float = 0.0,
+        max_angular_velocity: float = 0.0,
+        max_angular_acceleration: float = 0.0,
         torque_limit=None,
+        slow_sigma: float = 0.0,
+        slowest: float = 0.2,
     ):
         super().__init__()
-        self._max_velocity = float(max_velocity)
+        self._slow_sigma = float(slow_sigma)
+        self._slowest = float(slowest)
+        self._bounds = {
+            "position": (float(max_velocity), float(max_acceleration)),
+            "orientation": (float(max_angular_velocity), float(max_angular_acceleration)),
+        }
         self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
         self._singular_damping = float(singular_damping)
-        self._max_acceleration = float(max_acceleration)
         self._level = int(level)
         self._tasks = tuple(tasks)
         dims = [t.dim for t in self._tasks]
@@ -462,19 +477,24 @@ class TaskLevelController(LeafSystem):
         kinematics = snapshot.kinematics[self._level]
         xdot_bar = np.split(snapshot.xdot_bar[self._level], self._split)
         integrals = self._integrals(integral)
+        slow = 1.0
+        if self._slow_sigma > 0.0:  # near a singularity joint speeds grow as 1/σ: slow down
+            sigma = snapshot.hierarchy.levels[self._level].sigma
+            slow = min(1.0, max(sigma / self._slow_sigma, self._slowest))
         out = []
         for i, (task, kin, xd) in enumerate(zip(self._tasks, kinematics, xdot_bar, strict=True)):
             if task.kind == "force":
                 out.append(task.command(kin, xd, force, integrals[i]))
-            elif self._max_velocity > 0.0 or self._max_acceleration > 0.0:
+            elif self._bounds[task.kind] != (0.0, 0.0):
+                v_max, a_max = self._bounds[task.kind]
                 out.append(
                     saturated_command(
                         task.kp,
                         task.kd,
                         task.error(kin),
                         xd,
-                        self._max_velocity,
-                        self._max_acceleration,
+                        v_max * slow if task.kind == "position" else v_max,
+                        a_max,
                     )
                 )
             else:
