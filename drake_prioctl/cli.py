@@ -57,6 +57,15 @@ def _summary(metrics: dict) -> str:
         f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "
         f"eq 14 residual {a['eq14_max_residual']:.1e}"
     )
+    if "limits" in metrics:
+        lim, sing, safe = metrics["limits"], metrics["singularity"], metrics["safety"]
+        lines.append(
+            f"  safety: torque demand peak {lim['peak_demand_ratio']:.2f} and applied "
+            f"{lim['peak_applied_ratio']:.2f} of the limits, {lim['saturated_fraction']:.1%} "
+            f"of ticks limited; {len(sing['events'])} singular-level events; "
+            f"{sum(e['kind'] == 'engage' for e in safe['events'])} fallbacks "
+            f"({safe['fallback_s']:.2f} s)"
+        )
     return "\n".join(lines)
 
 

@@ -1,12 +1,12 @@
 # Safety layer, singularities: Case III with the level-1 flange target at 0.995 of the arm's
-# reach, so that the arm stretches (a kinematic singularity of level 1), and a push on the
-# forearm once it is there. Without the singularity handling and the torque limits this commands
-# mega-newton-metres; with them the flange stays exact along its healthy directions, the
-# singular one is damped, every torque stays within the LWR's limits, and the events are
-# reported (metrics.json: singularity, limits). `--set levels[0].tasks[0].target=[-0.86002,0,0.4279]`
-# puts the target at 1.0 of the reach.
+# reach, so that the arm stretches toward a kinematic singularity, while level 2 holds the
+# wrist's XY where it starts (which the stretched arm cannot keep: level 2 loses its rank and is
+# reported), and a push on the forearm once the arm is out. Before the safety layer this
+# commanded up to 2.8 MN·m; now every torque stays within the LWR's limits and the singular
+# events are in metrics.json (singularity, limits). With
+# `--set "levels[0].tasks[0].target=[-0.86002,0.0,0.4279]"` the target is at 1.0 of the reach.
 name: singular_reach
-description: "Case III reaching to 0.995 of the arm's reach: singular level 1, pushed; torques within limits"
+description: "Case III reaching to 0.995 of the arm's reach: level 2 goes singular, reported; torques within limits"
 robot: lwr4plus
 q_initial: [0.0, 0.5235987755982988, 0.0, -1.5707963267948966, 0.0, 1.0471975511965976, 0.0]
 duration: 5.0
