@@ -24,7 +24,7 @@ from drake_prioctl.systems.controller import (
 )
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
-from drake_prioctl.systems.safety import SafetySupervisor, TorqueLimiter
+from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
@@ -127,9 +127,10 @@ def add_controller(
     n = plant.num_velocities()
     systems: dict[str, object] = {}
     effort = effort_limits(plant, s)
-    level_limit = None
-    if s.limits.enabled and s.limits.level_share > 0:
-        level_limit = s.limits.level_share * effort
+    # Each torque term (the levels, the null space) gets an equal share of what gravity and
+    # Coriolis leave of the limits: their sum, the demand, stays within the limits.
+    bounded = s.limits.enabled and s.limits.term_bound
+    share = dict(torque_limit=effort if bounded else None, torque_share=1.0 / (len(levels) + 1))
     needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
     dynamics = builder.AddNamedSystem(
         "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
@@ -159,7 +160,7 @@ def add_controller(
                 time_step=s.time_step,
                 singular_damping=s.hierarchy.singular_damping,
                 **task_bounds(s),
-                torque_limit=level_limit,
+                **share,
                 slow_sigma=5.0 * s.hierarchy.singular_start,
             ),
         )
@@ -174,6 +175,7 @@ def add_controller(
             q_desired=s.nullspace.q_desired,
             stiffness=s.nullspace.stiffness,
             damping=s.nullspace.damping,
+            **share,
         ),
     )
     compensation = builder.AddNamedSystem(
@@ -227,6 +229,17 @@ def add_controller(
         plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
     )
     add_limiter(builder, plant, s, systems, len(levels))
+    if s.hierarchy.singular_start > 0:
+        monitor = builder.AddNamedSystem(
+            "singularity",
+            SingularityMonitor(
+                num_levels=len(levels),
+                threshold=s.hierarchy.singular_start,
+                time_step=s.time_step,
+            ),
+        )
+        systems["singularity"] = monitor
+        builder.Connect(hierarchy.GetOutputPort("hierarchy"), monitor.GetInputPort("hierarchy"))
     return systems
 
 

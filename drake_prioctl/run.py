@@ -102,6 +102,8 @@ class _Recorder:
             self._torque = port(sys["torque_sum"])
             self._demand = self._torque
             self._limiting = None
+        monitor = sys.get("singularity")
+        self._sigma = port(monitor, "relative_sigma_estimated") if monitor else None
         supervisor = sys.get("supervisor")
         self._safety = port(supervisor, "safety_state_estimated") if supervisor else None
         self._residual = port(sys["observer"])
@@ -141,8 +143,8 @@ class _Recorder:
             rows["limiting"].append(np.copy(self._limiting[0].Eval(self._limiting[1])))
         if self._safety is not None:
             rows["safety"].append(np.copy(self._safety[0].Eval(self._safety[1])))
-        snapshot = self._snapshot[0].Eval(self._snapshot[1])
-        rows["sigma"].append([lv.sigma for lv in snapshot.hierarchy.levels[:-1]])
+        if self._sigma is not None:
+            rows["sigma"].append(np.copy(self._sigma[0].Eval(self._sigma[1])))
         if self._force is not None:
             rows["force"].append(np.copy(self._force[0].Eval(self._force[1])))
         for k, (error_port, ctx) in enumerate(self._errors):
@@ -150,6 +152,7 @@ class _Recorder:
         if self.progress is not None and self.count % 100 == 0:
             self.progress(t, self.duration, time.perf_counter() - self.wall0)
         if self.count % self.audit_every == 0:
+            snapshot = self._snapshot[0].Eval(self._snapshot[1])
             e13, e14 = priority_residuals(snapshot.hierarchy)
             self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
         self.count += 1

@@ -154,9 +154,9 @@ class LimitsConfig:
         task_acceleration: bound on |ẍ_c| of each position task [m/s²]; 0: unbounded.
         task_angular_velocity, task_angular_acceleration: the same two bounds for orientation
             tasks, on the rate of ε (≈ half the angle) [rad/s, rad/s²].
-        level_share: each task level's torque is scaled down, as a whole, to within this
-            fraction of the effort limits (keeps it in the range of J̄_iᵀ, hence the priority);
-            0: no bound.
+        term_bound: scale each task level's torque, and the null space's, as a whole to an
+            equal share of what gravity and Coriolis leave of the effort limits, so that the
+            demand stays within them (a scaled term stays in the range of J̄_iᵀ: priority kept).
     """
 
     enabled: bool = True
@@ -166,7 +166,7 @@ class LimitsConfig:
     task_acceleration: float = 5.0
     task_angular_velocity: float = 4.0
     task_angular_acceleration: float = 20.0
-    level_share: float = 0.5
+    term_bound: bool = True
 
 
 @dataclasses.dataclass
@@ -382,8 +382,6 @@ def _check_safety(s: Scenario, n: int) -> None:
         value = getattr(lim, name)
         if not (np.isfinite(value) and value >= 0):
             raise ConfigError(f"limits.{name}", value, "a number >= 0")
-    if not (np.isfinite(lim.level_share) and 0 <= lim.level_share <= 1):
-        raise ConfigError("limits.level_share", lim.level_share, "a fraction in [0, 1]")
     sup = s.safety
     if not (np.isfinite(sup.engage) and 0 < sup.engage):
         raise ConfigError("safety.engage", sup.engage, "a positive fraction of the torque limits")

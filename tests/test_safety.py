@@ -16,9 +16,11 @@ from drake_prioctl.scenarios import load_scenario
 from drake_prioctl.systems.controller import saturated_command
 from drake_prioctl.systems.safety import (
     SafetySupervisor,
+    SingularityMonitor,
     TorqueLimiter,
     limit_torque,
     supervise,
+    track_singular,
     within,
 )
 
@@ -175,9 +177,44 @@ def test_supervise_engages_at_once_and_releases_after_the_dwell():
     assert m[0] == 0.0 and m[1] == pytest.approx(0.8)
 
 
+def test_track_singular_keeps_start_and_minimum_per_level():
+    """An event starts when a level's σ drops below the threshold, keeps its start and the
+    smallest σ, and ends when σ is back above; levels are independent."""
+    m = np.zeros(6)
+    m = track_singular(m, np.array([0.2, 0.04]), 1.0, 0.05)
+    np.testing.assert_allclose(m, [0, 0, 0, 1, 1.0, 0.04])
+    m = track_singular(m, np.array([0.2, 0.01]), 1.1, 0.05)
+    np.testing.assert_allclose(m[3:], [1, 1.0, 0.01])
+    m = track_singular(m, np.array([0.03, 0.03]), 1.2, 0.05)
+    np.testing.assert_allclose(m, [1, 1.2, 0.03, 1, 1.0, 0.01])
+    m = track_singular(m, np.array([0.2, 0.2]), 1.3, 0.05)
+    assert m[0] == 0.0 and m[3] == 0.0
+
+
 # ----------------------------------------------------------------------------------------------
 # Systems alone
 # ----------------------------------------------------------------------------------------------
+
+
+def test_singularity_monitor_reports_a_singular_start():
+    """In the built case3 diagram started at the stretched q = 0, the monitor's ports report
+    level 1's σ ≈ 0 and, after one update, an event that started at t = 0."""
+    s = _with("case3", "q_initial=[0,0,0,0,0,0,0]")
+    built = build_scenario(s)
+    monitor = built.systems["singularity"]
+    assert isinstance(monitor, SingularityMonitor)
+    assert _ports(monitor) == (
+        ["hierarchy"],
+        ["relative_sigma_estimated", "singularity_events_estimated"],
+    )
+    ctx = built.diagram.CreateDefaultContext()
+    built.plant.SetPositions(built.plant.GetMyMutableContextFromRoot(ctx), np.zeros(7))
+    mctx = monitor.GetMyMutableContextFromRoot(ctx)
+    sigma = monitor.GetOutputPort("relative_sigma_estimated").Eval(mctx)
+    assert sigma.shape == (2,) and sigma[0] < 1e-6
+    mctx.SetDiscreteState(monitor.EvalUniquePeriodicDiscreteUpdate(mctx).value())
+    events = monitor.GetOutputPort("singularity_events_estimated").Eval(mctx)
+    assert events[0] == 1.0 and events[1] == 0.0 and events[2] < 1e-6
 
 
 def test_limiter_ports_and_first_tick_rate():
@@ -253,7 +290,6 @@ def test_safety_config_is_checked_before_simulating():
         ("limits.effort", "[1.0, 2.0]", "limits.effort"),
         ("limits.rate", "[-1.0]", "limits.rate"),
         ("limits.task_velocity", "-1.0", "limits.task_velocity"),
-        ("limits.level_share", "2.0", "limits.level_share"),
         ("hierarchy.singular_end", "0.5", "hierarchy.singular_end"),
         ("safety.release", "0.5", "safety.release"),
         ("safety.engage", "0.0", "safety.engage"),

@@ -23,7 +23,7 @@ from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize
-from drake_prioctl.systems.safety import within
+from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import TaskKinematics
 
 
@@ -381,9 +381,10 @@ class TaskLevelController(LeafSystem):
             slowing): near a singularity the same task speed needs joint speeds growing as 1/σ.
             (Orientation tasks are not slowed: a level mixing rotation and position rows has a
             low relative σ from its units alone, as Case II's level 1, about 0.056.)
-        torque_limit: (nv,) bound on |τ_j| of this level's torque [Nm] (None: none); a larger
-            torque is scaled down as a whole, which keeps it in the range of J̄_iᵀ and so does
-            not disturb the levels above (eq 13).
+        torque_limit, torque_share: with the effort limits τ_max (nv,) [Nm] (None: no bound),
+            the level's torque is scaled down as a whole to within `headroom`(τ_max,
+            torque_share, C q̇ − τ_g): its share of what gravity and Coriolis leave. Scaling keeps
+            it in the range of J̄_iᵀ, so the levels above are not disturbed (eq 13).
     """
 
     def __init__(
@@ -400,6 +401,7 @@ class TaskLevelController(LeafSystem):
         max_angular_velocity: float = 0.0,
         max_angular_acceleration: float = 0.0,
         torque_limit=None,
+        torque_share: float = 1.0,
         slow_sigma: float = 0.0,
         slowest: float = 0.2,
     ):
@@ -411,6 +413,7 @@ class TaskLevelController(LeafSystem):
             "orientation": (float(max_angular_velocity), float(max_angular_acceleration)),
         }
         self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        self._torque_share = float(torque_share)
         self._singular_damping = float(singular_damping)
         self._level = int(level)
         self._tasks = tuple(tasks)
@@ -518,7 +521,10 @@ class TaskLevelController(LeafSystem):
         if level.singular_damping is not None and self._singular_damping > 0.0:
             f -= self._singular_damping * (level.singular_damping @ snapshot.xdot_bar[self._level])
         tau = level.Jbar.T @ f
-        return tau if self._torque_limit is None else within(tau, self._torque_limit)
+        if self._torque_limit is None:
+            return tau
+        dyn = snapshot.dynamics
+        return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
 
     def _force(self, context: Context):
         if self._force_input is None:
@@ -574,10 +580,23 @@ class NullSpaceImpedance(LeafSystem):
         stiffness: K_l,p per joint [Nm/rad], scalar or (nv,).
         damping: B_l [Nm s/rad], a positive scalar (B_l = b I on the null-space coordinates).
         full_joint_space: Section 5.4's fallback, Z = I.
+        torque_limit, torque_share: as for `TaskLevelController`: the torque is scaled down to
+            its share of the effort limits (None) left by gravity and Coriolis (None: no bound).
     """
 
-    def __init__(self, *, q_desired, stiffness, damping: float, full_joint_space: bool = False):
+    def __init__(
+        self,
+        *,
+        q_desired,
+        stiffness,
+        damping: float,
+        full_joint_space: bool = False,
+        torque_limit=None,
+        torque_share: float = 1.0,
+    ):
         super().__init__()
+        self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        self._torque_share = float(torque_share)
         q_desired = np.asarray(q_desired, dtype=float).reshape(-1)
         n = q_desired.size
         if not np.all(np.isfinite(q_desired)):
@@ -612,7 +631,10 @@ class NullSpaceImpedance(LeafSystem):
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
         f = Z @ (self.stiffness * q_tilde - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
-        return null.Jbar.T @ f
+        tau = null.Jbar.T @ f
+        if self._torque_limit is None:
+            return tau
+        return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
 
     def _calc_torque(self, context: Context, output) -> None:
         output.SetFromVector(self.torque(self._hierarchy_input.Eval(context)))

@@ -28,8 +28,18 @@ def _max_scale(base: np.ndarray, term: np.ndarray, lo: np.ndarray, hi: np.ndarra
 
 def within(tau: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """`tau` scaled down (direction kept) so that |τ_j| ≤ limit_j on every joint."""
-    ratio = float(np.max(np.abs(tau) / limit))
-    return tau / ratio if ratio > 1.0 else tau
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = float(np.max(np.where(np.abs(tau) > 0.0, np.abs(tau) / limit, 0.0)))
+    if not ratio > 1.0:
+        return tau
+    return tau / ratio if np.isfinite(ratio) else np.zeros_like(tau)
+
+
+def headroom(effort: np.ndarray, share: float, base: np.ndarray) -> np.ndarray:
+    """The bound share · max(τ_max − |base|, 0) per joint [Nm]: one term's part of what the
+    never-shed base (gravity, Coriolis) leaves. With shares summing to 1 over the terms, the
+    demand base + Σ terms cannot exceed the limits."""
+    return share * np.maximum(effort - np.abs(base), 0.0)
 
 
 def limit_torque(
@@ -344,3 +354,82 @@ class SafetySupervisor(LeafSystem):
             **self._args,
         )
         discrete_state.set_value(self._memory, memory)
+
+
+def track_singular(memory: np.ndarray, sigma: np.ndarray, t: float, threshold: float) -> np.ndarray:
+    """One tick of the singularity events: per level [active, start, min σ] (pure).
+
+    A level is in an event while its relative σ_min is below `threshold`; the event keeps its
+    start time and the smallest σ seen, until σ comes back above the threshold.
+    """
+    m = memory.reshape(-1, 3).copy()
+    below = sigma < threshold
+    starting = below & (m[:, 0] < 0.5)
+    m[starting, 1] = t
+    m[starting, 2] = sigma[starting]
+    m[below, 2] = np.minimum(m[below, 2], sigma[below])
+    m[:, 0] = below
+    return m.reshape(-1)
+
+
+class SingularityMonitor(LeafSystem):
+    """Every level's conditioning and its singularity events, each tick (Remark 4).
+
+    Reads each level's relative σ_min (`Level.sigma`, set by the hierarchy's singularity
+    handling) and keeps, per level, whether it is in an event (σ below `threshold`), when the
+    event started and the smallest σ so far, in its discrete state (`track_singular`). A lower
+    level that loses rank to the levels above shows here: none vanishes silently.
+
+    .. pydrake_system::
+
+        name: SingularityMonitor
+        input_ports:
+        - hierarchy
+        output_ports:
+        - relative_sigma_estimated
+        - singularity_events_estimated
+
+    `singularity_events_estimated` is [active, start, min σ] for each task level.
+
+    Args:
+        num_levels: the task levels (l − 1).
+        threshold: the relative σ below which a level is singular (hierarchy.singular_start).
+        time_step: the controller period [s].
+    """
+
+    def __init__(self, *, num_levels: int, threshold: float, time_step: float):
+        super().__init__()
+        self._levels = int(num_levels)
+        self._threshold = float(threshold)
+        self._hierarchy = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
+        self._memory = self.DeclareDiscreteState(3 * self._levels)
+        self.DeclarePeriodicDiscreteUpdateEvent(float(time_step), 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "relative_sigma_estimated",
+            self._levels,
+            self._calc_sigma,
+            prerequisites_of_calc={self.input_port_ticket(self._hierarchy.get_index())},
+        )
+        self.DeclareVectorOutputPort(
+            "singularity_events_estimated",
+            3 * self._levels,
+            self._calc_events,
+            prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
+        )
+
+    def _sigma(self, context: Context) -> np.ndarray:
+        levels = self._hierarchy.Eval(context).hierarchy.levels[: self._levels]
+        return np.array([level.sigma for level in levels])
+
+    def _calc_sigma(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._sigma(context))
+
+    def _calc_events(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._memory).get_value())
+
+    def _update(self, context: Context, discrete_state) -> None:
+        memory = context.get_discrete_state(self._memory).get_value()
+        discrete_state.set_value(
+            self._memory,
+            track_singular(memory, self._sigma(context), context.get_time(), self._threshold),
+        )
