@@ -43,7 +43,8 @@ def _shade(ax, intervals, label: bool) -> None:
     for iv in intervals:
         colour = "0.85" if iv["label"] != "I" else "#dfe8f5"
         colour = _SAFETY_COLOURS.get(iv["label"], colour)
-        ax.axvspan(iv["start"], iv["end"], color=colour, zorder=0, lw=0)
+        alpha = 0.6 if iv["label"] in _SAFETY_COLOURS else 1.0  # pushes show through
+        ax.axvspan(iv["start"], iv["end"], color=colour, zorder=0, lw=0, alpha=alpha)
         if label:
             ax.text(
                 0.5 * (iv["start"] + iv["end"]),
