@@ -15,6 +15,7 @@ the controller at tick k reuses them from the cache.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -313,7 +314,7 @@ def bounded(command: np.ndarray, limit: float) -> np.ndarray:
     """`command` scaled down to norm `limit` when longer (limit 0: unchanged); direction kept."""
     if limit <= 0.0:
         return command
-    norm = float(np.linalg.norm(command))
+    norm = math.sqrt(float(np.dot(command, command)))
     return command * (limit / norm) if norm > limit else command
 
 

@@ -27,19 +27,16 @@ def _max_scale(base: np.ndarray, term: np.ndarray, lo: np.ndarray, hi: np.ndarra
 
 
 def within(tau: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """`tau` scaled down (direction kept) so that |τ_j| ≤ limit_j on every joint."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = float(np.max(np.where(np.abs(tau) > 0.0, np.abs(tau) / limit, 0.0)))
-    if not ratio > 1.0:
-        return tau
-    return tau / ratio if np.isfinite(ratio) else np.zeros_like(tau)
+    """`tau` scaled down (direction kept) so that |τ_j| ≤ limit_j (> 0) on every joint."""
+    ratio = float((np.abs(tau) / limit).max())  # limit > 0 (see headroom)
+    return tau / ratio if ratio > 1.0 else tau
 
 
 def headroom(effort: np.ndarray, share: float, base: np.ndarray) -> np.ndarray:
     """The bound share · max(τ_max − |base|, 0) per joint [Nm]: one term's part of what the
     never-shed base (gravity, Coriolis) leaves. With shares summing to 1 over the terms, the
     demand base + Σ terms cannot exceed the limits."""
-    return share * np.maximum(effort - np.abs(base), 0.0)
+    return share * np.maximum(effort - np.abs(base), 1e-9)  # > 0: `within` divides by it
 
 
 def limit_torque(
