@@ -29,6 +29,7 @@ from drake_prioctl.systems.controller import (
 )
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
+from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
@@ -140,12 +141,21 @@ def add_controller(
             q_reference=s.q_initial,
             method=s.hierarchy.method,
             damping=s.hierarchy.damping,
+            sigma_start=s.hierarchy.singular_start,
+            sigma_end=s.hierarchy.singular_end,
         )
     except HierarchyError as e:
         q = [round(float(x), 4) for x in s.q_initial]
-        raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
+        raise HierarchyError(
+            f"at q_initial = {q}: {e} (scenario fields hierarchy.damping, hierarchy.singular_start)"
+        ) from e
     n = plant.num_velocities()
     systems: dict[str, object] = {}
+    effort = effort_limits(plant, s)
+    # Each torque term (the levels, the null space) gets an equal share of what gravity and
+    # Coriolis leave of the limits: their sum, the demand, stays within the limits.
+    bounded = s.limits.enabled and s.limits.term_bound
+    share = dict(torque_limit=effort if bounded else None, torque_share=1.0 / (len(levels) + 1))
     needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
     dynamics = builder.AddNamedSystem(
         "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
@@ -173,6 +183,10 @@ def add_controller(
                 num_velocities=n,
                 compensate=s.observer.compensate,
                 time_step=s.time_step,
+                singular_damping=s.hierarchy.singular_damping,
+                **task_bounds(s),
+                **share,
+                slow_sigma=5.0 * s.hierarchy.singular_start,
             ),
         )
         builder.Connect(
@@ -186,6 +200,7 @@ def add_controller(
             q_desired=s.nullspace.q_desired,
             stiffness=s.nullspace.stiffness,
             damping=s.nullspace.damping,
+            **share,
         ),
     )
     compensation = builder.AddNamedSystem(
@@ -238,7 +253,18 @@ def add_controller(
     builder.Connect(
         plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
     )
-    builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+    add_limiter(builder, plant, s, systems, len(levels))
+    if s.hierarchy.singular_start > 0:
+        monitor = builder.AddNamedSystem(
+            "singularity",
+            SingularityMonitor(
+                num_levels=len(levels),
+                threshold=s.hierarchy.singular_start,
+                time_step=s.time_step,
+            ),
+        )
+        systems["singularity"] = monitor
+        builder.Connect(hierarchy.GetOutputPort("hierarchy"), monitor.GetInputPort("hierarchy"))
     return systems
 
 
@@ -301,6 +327,111 @@ def add_baseline(
         controller.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
     )
     return systems
+
+
+def task_bounds(s: Scenario) -> dict[str, float]:
+    """The bounded task commands of `limits` as TaskLevelController arguments (0: none)."""
+    lim = s.limits
+    on = 1.0 if lim.enabled else 0.0
+    return {
+        "max_velocity": on * lim.task_velocity,
+        "max_acceleration": on * lim.task_acceleration,
+        "max_angular_velocity": on * lim.task_angular_velocity,
+        "max_angular_acceleration": on * lim.task_angular_acceleration,
+    }
+
+
+def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
+    """|τ| limit per joint [Nm], (nv,): `limits.effort`, or the model's effort limits."""
+    n = plant.num_velocities()
+    effort = np.asarray(s.limits.effort or plant.GetEffortUpperLimits(), dtype=float)
+    if not np.all(np.isfinite(effort)):
+        raise ConfigError("limits.effort", [], "finite effort limits: the model has none; set them")
+    return np.broadcast_to(effort, (n,)).copy()
+
+
+def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
+    """The §5.4 SafetySupervisor ("supervisor"): it weights the limiter's task terms and adds
+    its fallback impedance to the never-shed base ("base_sum" = compensation + fallback), whose
+    output port is returned."""
+    n = plant.num_velocities()
+    sup = s.safety
+    supervisor = builder.AddNamedSystem(
+        "supervisor",
+        SafetySupervisor(
+            num_velocities=n,
+            effort=effort,
+            engage=sup.engage,
+            release=sup.release,
+            dwell=sup.dwell,
+            blend=sup.blend,
+            stiffness=np.broadcast_to(np.asarray(sup.stiffness, dtype=float), (n,)),
+            damping=sup.damping,
+            time_step=s.time_step,
+        ),
+    )
+    systems["supervisor"] = supervisor
+    builder.Connect(plant.get_state_output_port(), supervisor.GetInputPort("state_estimated"))
+    builder.Connect(
+        systems["observer"].get_output_port(),
+        supervisor.GetInputPort("external_generalized_force_estimated"),
+    )
+    builder.Connect(
+        supervisor.GetOutputPort("task_weight_commanded"),
+        limiter.GetInputPort("task_weight_commanded"),
+    )
+    base = builder.AddNamedSystem("base_sum", Adder(2, n))
+    systems["base_sum"] = base
+    builder.Connect(
+        systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded"),
+        base.get_input_port(0),
+    )
+    builder.Connect(supervisor.GetOutputPort("generalized_force_commanded"), base.get_input_port(1))
+    return base.get_output_port()
+
+
+def add_limiter(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, num_levels: int
+) -> None:
+    """The torque limiter ("limiter") between the controller's terms and the plant's actuation.
+
+    Its base is the gravity–Coriolis compensation, its shed-able terms the levels and then the
+    null space; the plant applies its output, and the observer reads the plant's net actuation,
+    i.e. the limited torque. With `limits.enabled: false` the plain sum drives the plant.
+    """
+    total = systems["torque_sum"]
+    if not s.limits.enabled:
+        builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+        return
+    n = plant.num_velocities()
+    effort = effort_limits(plant, s)
+    limiter = builder.AddNamedSystem(
+        "limiter",
+        TorqueLimiter(
+            num_velocities=n,
+            num_terms=num_levels + 1,
+            effort=effort,
+            rate=np.broadcast_to(np.asarray(s.limits.rate, dtype=float) * 1e3, (n,)),
+            time_step=s.time_step,
+        ),
+    )
+    systems["limiter"] = limiter
+    base = systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded")
+    if s.safety.enabled:
+        base = add_supervisor(builder, plant, s, systems, effort, limiter)
+    builder.Connect(base, limiter.GetInputPort("base_generalized_force_commanded"))
+    terms = [systems[f"level_{i + 1}"] for i in range(num_levels)] + [systems["nullspace"]]
+    for k, term in enumerate(terms):
+        builder.Connect(
+            term.GetOutputPort("generalized_force_commanded"),
+            limiter.GetInputPort(f"term_{k + 1}_generalized_force_commanded"),
+        )
+    builder.Connect(
+        plant.get_net_actuation_output_port(), limiter.GetInputPort("actuation_measured")
+    )
+    builder.Connect(
+        limiter.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
+    )
 
 
 def _has_force(tasks) -> bool:

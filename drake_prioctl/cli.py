@@ -14,7 +14,7 @@ from pathlib import Path
 
 from drake_prioctl import __version__
 from drake_prioctl.comparison import DISPLAY_UNITS
-from drake_prioctl.errors import ConfigError, PrioctlError
+from drake_prioctl.errors import ConfigError, PrioctlError, SimulationDiverged
 
 _CHECKOUT = Path(__file__).resolve().parent.parent
 #: The checkout's diagrams/ (committed); from an installed wheel, ./diagrams.
@@ -67,6 +67,15 @@ def _summary(metrics: dict) -> str:
         lines.append(
             f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "
             f"eq 14 residual {a['eq14_max_residual']:.1e}"
+        )
+    if metrics.get("limits"):
+        lim, sing, safe = metrics["limits"], metrics["singularity"], metrics["safety"]
+        lines.append(
+            f"  safety: torque demand peak {lim['peak_demand_ratio']:.2f} and applied "
+            f"{lim['peak_applied_ratio']:.2f} of the limits, {lim['saturated_fraction']:.1%} "
+            f"of ticks limited; {len(sing['events'])} singular-level events; "
+            f"{sum(e['kind'] == 'engage' for e in safe['events'])} fallbacks "
+            f"({safe['fallback_s']:.2f} s)"
         )
     return "\n".join(lines)
 
@@ -470,6 +479,14 @@ def main(argv: list[str] | None = None) -> int:
         code = args.func(args)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's final flush
         return code
+    except SimulationDiverged as e:
+        out = getattr(args, "out", None)
+        print(
+            f"drake-prioctl: error: {e} (log, metrics and figures up to it were written"
+            + (f" to {out})" if out else ")"),
+            file=sys.stderr,
+        )
+        return 1
     except PrioctlError as e:
         print(f"drake-prioctl: error: {e}", file=sys.stderr)
         return 2

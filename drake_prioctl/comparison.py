@@ -70,7 +70,7 @@ def plot_controllers(runs: dict[str, tuple[dict, dict]], path) -> None:
     t_all = next(iter(runs.values()))[1]["t"]
     for ax, (task, cols) in zip(axes[:, 0], columns, strict=True):
         within = (t_all[0], t_all[-1])
-        figures._shade(ax, first.get("intervals", []), label=ax is axes[0, 0], within=within)
+        figures._shade(ax, figures._intervals(first), label=ax is axes[0, 0], within=within)
         scale, unit = DISPLAY_UNITS[task["units"]]
         for name, (_, log) in runs.items():
             e = np.linalg.norm(log[f"error_level_{task['level']}"][:, cols], axis=1) * scale

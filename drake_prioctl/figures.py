@@ -27,12 +27,32 @@ _AXIS_COLOURS = {"x": "tab:red", "y": "tab:green", "z": "tab:blue"}
 ETA_FLOOR = 1e-16
 
 
+#: Shading of the safety layer's intervals: the §5.4 fallback ("S") and singular levels ("σ").
+_SAFETY_COLOURS = {"S": "#f6d5d5", "σ": "#f8e7c4"}
+
+
+def _intervals(metrics: dict) -> list[dict]:
+    """The push intervals, then the fallback's and the singularity events' (safety layer)."""
+    out = list(metrics.get("intervals", []))
+    events = metrics.get("safety", {}).get("events", [])
+    engaged = [e["t"] for e in events if e["kind"] == "engage"]
+    released = [e["t"] for e in events if e["kind"] == "release"]
+    end = metrics.get("duration_s", 0.0)
+    for i, start in enumerate(engaged):
+        out.append({"label": "S", "start": start, "end": released[i] if i < len(released) else end})
+    for e in metrics.get("singularity", {}).get("events", []):
+        out.append({"label": "σ", "start": e["start"], "end": e["end"]})
+    return out
+
+
 def _shade(ax, intervals, label: bool, within: tuple[float, float]) -> None:
     """Shade the intervals; with `label`, letter those whose middle is `within` the x range
     shown (a letter beyond it would stretch the figure)."""
     for iv in intervals:
         colour = "0.85" if iv["label"] != "I" else "#dfe8f5"
-        ax.axvspan(iv["start"], iv["end"], color=colour, zorder=0, lw=0)
+        colour = _SAFETY_COLOURS.get(iv["label"], colour)
+        alpha = 0.6 if iv["label"] in _SAFETY_COLOURS else 1.0  # pushes show through
+        ax.axvspan(iv["start"], iv["end"], color=colour, zorder=0, lw=0, alpha=alpha)
         middle = 0.5 * (iv["start"] + iv["end"])
         if label and within[0] <= middle <= within[1]:
             ax.text(
@@ -195,7 +215,7 @@ def tasks_figure(metrics: dict, log: dict, other: tuple[dict, dict] | None = Non
         zoomed = what == "force_pushes"
         _shade(
             ax,
-            metrics.get("intervals", []),
+            _intervals(metrics),
             label=ax is axes[0, 0] or zoomed,
             within=window if zoomed else (t[0], t[-1]),
         )
@@ -234,7 +254,7 @@ def torques_figure(metrics: dict, log: dict) -> Figure:
     for j in range(n):
         left, right = axes[j]
         for ax in (left, right):
-            _shade(ax, metrics.get("intervals", []), label=j == 0, within=(t[0], t[-1]))
+            _shade(ax, _intervals(metrics), label=j == 0, within=(t[0], t[-1]))
             ax.grid(alpha=0.3)
         left.plot(t, truth[:, j], color="0.3", lw=1.6, label="pushes Σ JᵀF (truth)")
         if observed:  # a baseline's run has no observer
@@ -264,7 +284,7 @@ def force_figure(metrics: dict, log: dict) -> Figure:
     panels = 1 if window is None else 2
     fig, axes = _new_figure(panels, 1, 3.0 * panels + 0.6)
     for k, ax in enumerate(axes[:, 0]):
-        _shade(ax, metrics.get("intervals", []), label=True, within=window if k else (t[0], t[-1]))
+        _shade(ax, _intervals(metrics), label=True, within=window if k else (t[0], t[-1]))
         # The zoom shows the change since the first push began: the pushes' tenths of a newton
         # beside a set point of several.
         at = 0 if k == 0 else int(np.searchsorted(t, window[0]))
@@ -291,7 +311,7 @@ def joints_figure(metrics: dict, log: dict) -> Figure:
     q_d = np.asarray(metrics["nullspace"].get("q_desired", q[0]))
     fig, axes = _new_figure(1, 1, 3.6)
     ax = axes[0, 0]
-    _shade(ax, metrics.get("intervals", []), label=True, within=(t[0], t[-1]))
+    _shade(ax, _intervals(metrics), label=True, within=(t[0], t[-1]))
     for j in range(q.shape[1]):
         ax.plot(t, np.degrees(q[:, j] - q_d[j]), lw=1.0, label=f"q{j + 1} − q_d{j + 1}")
     ax.set_xlim(t[0], t[-1])

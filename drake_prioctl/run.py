@@ -13,12 +13,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from drake_prioctl.builder import BuiltScenario, build_scenario
-from drake_prioctl.errors import ConfigError, PrioctlError
+from drake_prioctl.errors import ConfigError, SimulationDiverged
 from drake_prioctl.scenarios import Scenario, resolved
 
 
-class SimulationDiverged(PrioctlError):
-    """A non-finite torque or state appeared: the run stopped there."""
+def one_line(error: BaseException, limit: int = 200) -> str:
+    """The first line of an exception's message, shortened to `limit` characters."""
+    text = str(error).strip().splitlines()
+    line = text[0] if text else type(error).__name__
+    line = line.split(". ")[0].rstrip(".")  # Drake's solver messages: the first sentence
+    return line if len(line) <= limit else line[: limit - 1] + "…"
 
 
 def priority_residuals(hierarchy) -> tuple[float, float]:
@@ -60,7 +64,18 @@ class _Recorder:
         self.plant = built.plant
         self.levels = [sys[k] for k in sorted(sys) if k.startswith("level_")]
         self.audit_every = audit_every
-        self.rows = {"t": [], "q": [], "v": [], "r": [], "tau_true": [], "tau": []}
+        self.rows = {
+            "t": [],
+            "q": [],
+            "v": [],
+            "r": [],
+            "tau_true": [],
+            "tau": [],
+            "tau_demand": [],
+            "limiting": [],
+            "sigma": [],
+            "safety": [],
+        }
         self.sensor = sys.get("ft_sensor")
         if self.sensor is not None:
             self.rows["force"] = []
@@ -81,8 +96,20 @@ class _Recorder:
             return p, system.GetMyContextFromRoot(root_context)
 
         self._root = root_context
-        # A baseline ("controller") has no torque_sum, observer or hierarchy (add_baseline).
-        self._torque = port(sys["torque_sum"] if "torque_sum" in sys else sys["controller"])
+        self._limiter = sys.get("limiter")
+        if self._limiter is not None:
+            self._torque = port(self._limiter, "generalized_force_commanded")
+            self._demand = port(self._limiter, "generalized_force_desired")
+            self._limiting = port(self._limiter, "limiting_estimated")
+        else:
+            # A baseline ("controller") has no torque_sum, observer or hierarchy (add_baseline).
+            self._torque = port(sys["torque_sum"] if "torque_sum" in sys else sys["controller"])
+            self._demand = self._torque
+            self._limiting = None
+        monitor = sys.get("singularity")
+        self._sigma = port(monitor, "relative_sigma_estimated") if monitor else None
+        supervisor = sys.get("supervisor")
+        self._safety = port(supervisor, "safety_state_estimated") if supervisor else None
         self._residual = port(sys["observer"]) if "observer" in sys else None
         self._truth = port(sys["pushes"], "external_generalized_force")
         self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
@@ -101,7 +128,7 @@ class _Recorder:
         self.tick_s.append(time.perf_counter() - t0)
         x = self.plant.GetPositionsAndVelocities(self._plant_ctx)
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x))):
-            self.diverged = f"non-finite torque or state at t = {t:.3f} s"
+            self.diverged = "non-finite torque or state"
             return EventStatus.Failed(self.diagram, self.diverged)
         r = self._residual[0].Eval(self._residual[1]) if self._residual else self._zeros
         # Σ JᵀF is zero between pushes: skip the port (and its Jacobians) then.
@@ -115,6 +142,13 @@ class _Recorder:
         rows["r"].append(np.copy(r))
         rows["tau_true"].append(np.copy(tau_true))
         rows["tau"].append(np.copy(tau))
+        rows["tau_demand"].append(np.copy(self._demand[0].Eval(self._demand[1])))
+        if self._limiting is not None:
+            rows["limiting"].append(np.copy(self._limiting[0].Eval(self._limiting[1])))
+        if self._safety is not None:
+            rows["safety"].append(np.copy(self._safety[0].Eval(self._safety[1])))
+        if self._sigma is not None:
+            rows["sigma"].append(np.copy(self._sigma[0].Eval(self._sigma[1])))
         if self._force is not None:
             rows["force"].append(np.copy(self._force[0].Eval(self._force[1])))
         for k, (error_port, ctx) in enumerate(self._errors):
@@ -169,6 +203,7 @@ def _task_metrics(
         out["peak_angle_during_pushes_deg"] = (
             float(np.degrees(norm[during].max())) if during.any() else 0.0
         )
+    out["final_error"] = float(norm[-1])
     out["peak_error"] = float(norm.max())
     out["peak_error_during_pushes"] = float(norm[during].max()) if during.any() else 0.0
     out["rms_error"] = float(np.sqrt(np.mean(norm**2)))
@@ -215,6 +250,8 @@ def compute_metrics(
     """The metrics of a run (see README): tasks, observer, null space, priority audit, speed."""
     s = built.scenario
     t = log["t"]
+    if t.size == 0:  # failed before the first tick was logged
+        return {"scenario": s.name, "robot": s.robot, "duration_s": 0.0, "wall_s": wall_s}
     during = _push_mask(built, t)
     metrics: dict = {
         "scenario": s.name,
@@ -284,7 +321,90 @@ def compute_metrics(
         if "hierarchy" in built.systems
         else None  # a baseline has no hierarchy of eqs 6–15 to audit
     )
+    metrics.update(safety_metrics(built, log))
     return metrics
+
+
+def effort_of(built: BuiltScenario) -> np.ndarray:
+    """The torque limits the run used [Nm], (nv,)."""
+    limiter = built.systems.get("limiter")
+    return limiter.effort if limiter is not None else built.plant.GetEffortUpperLimits()
+
+
+def intervals_of(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) tick index of every run of True in `flags`."""
+    edges = np.diff(np.r_[0, flags.astype(int), 0])
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
+
+
+def safety_metrics(built: BuiltScenario, log: dict[str, np.ndarray]) -> dict:
+    """The `limits`, `singularity` and `safety` sections of metrics.json (see the README)."""
+    s = built.scenario
+    t = log["t"]
+    effort = effort_of(built)
+    out: dict = {}
+    demand, applied = log["tau_demand"], log["tau"]
+    limiting = log["limiting"]
+    limited = (
+        np.any(limiting[:, :-1] < 1.0, axis=1) | (limiting[:, -1] > 0.0)
+        if limiting.size
+        else np.zeros(t.size, dtype=bool)
+    )
+    rate = np.abs(np.diff(applied, axis=0)) / (np.diff(t)[:, None] * 1e3) if t.size > 1 else []
+    out["limits"] = {
+        "effort_Nm": [float(x) for x in effort],
+        "peak_demand_ratio": float(np.max(np.abs(demand) / effort)) if t.size else 0.0,
+        "peak_applied_ratio": float(np.max(np.abs(applied) / effort)) if t.size else 0.0,
+        "peak_rate_Nm_per_ms": float(np.max(rate)) if len(rate) else 0.0,
+        "saturated_fraction": float(np.mean(limited)) if t.size else 0.0,
+    }
+    sigma = log["sigma"]
+    events = []
+    if sigma.size and s.hierarchy.singular_start > 0:
+        for level in range(sigma.shape[1]):
+            for a, b in intervals_of(sigma[:, level] < s.hierarchy.singular_start):
+                events.append(
+                    {
+                        "level": level + 1,
+                        "start": float(t[a]),
+                        "end": float(t[b]),
+                        "min_sigma": float(sigma[a : b + 1, level].min()),
+                    }
+                )
+    out["singularity"] = {
+        "threshold": s.hierarchy.singular_start,
+        "events": sorted(events, key=lambda e: e["start"]),
+        "min_relative_sigma": [float(x) for x in sigma.min(axis=0)] if sigma.size else [],
+    }
+    state = log["safety"]
+    safety_events, fallback_s = [], 0.0
+    if state.size:
+        mode = state[:, 0] > 0.5
+        h = s.time_step
+        fallback_s = float(np.count_nonzero(mode) * h)
+        ratio = np.abs(log["r"]) / effort
+        for a, b in intervals_of(mode):
+            joint = int(state[a, 3])
+            safety_events.append(
+                {
+                    "t": float(state[a, 2]),
+                    "kind": "engage",
+                    "joint": joint + 1,
+                    "value": float(state[a, 4]),
+                }
+            )
+            if b + 1 < t.size:
+                j = int(np.argmax(ratio[b + 1]))
+                safety_events.append(
+                    {
+                        "t": float(t[b + 1]),
+                        "kind": "release",
+                        "joint": j + 1,
+                        "value": float(log["r"][b + 1, j]),
+                    }
+                )
+    out["safety"] = {"events": safety_events, "fallback_s": fallback_s}
+    return out
 
 
 def prepare_output(out_dir: str | Path | None) -> Path | None:
@@ -357,39 +477,52 @@ def simulate(
         simulator.set_target_realtime_rate(1.0)
     if record:
         meshcat.StartRecording(frames_per_second=32.0)
-    simulator.Initialize()
     wall0 = time.perf_counter()
     interrupted = False
+    failure = None
     try:
-        simulator.AdvanceTo(s.duration)
+        # A diverging state overflows numpy inside the systems: the monitor and the except
+        # below report it, in one line, instead of the warnings.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            simulator.Initialize()
+            simulator.AdvanceTo(s.duration)
+    except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+        # Drake's solver failures (e.g. "The Hessian of the momentum cost ... is NaN") arrive as
+        # RuntimeError; the monitor's own stop carries its reason.
+        t_fail = simulator.get_context().get_time()
+        failure = (t_fail, recorder.diverged or one_line(e), e)
     except KeyboardInterrupt:
         interrupted = True
-    except RuntimeError as e:
-        if recorder.diverged:
-            raise SimulationDiverged(recorder.diverged) from e
-        raise
     wall = time.perf_counter() - wall0
     if record:
         meshcat.StopRecording()
         meshcat.PublishRecording()
         (out / "replay.html").write_text(meshcat.StaticHtml())
     log = recorder.arrays()
-    if not log["t"].size:  # interrupted before the first tick: nothing to measure
-        raise KeyboardInterrupt
-    metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
+    if not log["t"].size:
+        if interrupted:  # interrupted before the first tick: nothing to measure
+            raise KeyboardInterrupt
+        if failure is not None:
+            raise SimulationDiverged(failure[0], failure[1], None, log) from failure[2]
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged log may hold huge values
+        metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
     metrics["interrupted"] = interrupted
     metrics["overrides"] = list(overrides)
+    if failure is not None:
+        metrics["diverged"] = {"t": failure[0], "reason": failure[1]}
     if out is not None:
         metrics["scenario_file"] = "scenario.yaml"
         (out / "scenario.yaml").write_text(yaml_dump_typed(s))
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         np.savez_compressed(out / "log.npz", **log)
-        if figures and log["t"].size > 1:
+        if figures and log["t"].size >= 2:
             from drake_prioctl.figures import write_figures
 
             write_figures(metrics, log, out)
     if interrupted:
         raise KeyboardInterrupt
+    if failure is not None:
+        raise SimulationDiverged(failure[0], failure[1], metrics, log) from failure[2]
     return metrics, log
 
 

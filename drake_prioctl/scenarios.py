@@ -132,10 +132,75 @@ class HierarchyConfig:
     Args:
         method: "ott" (analytic Z, continuous) or "svd".
         damping: damped-least-squares λ near singularities (Remark 4); 0 for exact.
+        singular_start: relative σ of a level's direction below which it leaves the task
+            smoothly (singularity handling, on by default; 0 turns it off).
+        singular_end: relative σ below which the direction is wholly out of the task.
+        singular_damping: b_s [1/s], the damping that takes over those directions.
     """
 
     method: str = "ott"
     damping: float = 0.0
+    singular_start: float = 0.05
+    singular_end: float = 0.01
+    singular_damping: float = 20.0
+
+
+@dataclasses.dataclass
+class LimitsConfig:
+    """The torque limiter between the controller and the robot (safety layer).
+
+    When the demand exceeds a limit, the null-space term is shed first, then the lowest task
+    level, and level 1 last; per-joint clipping is only the final guard.
+
+    Args:
+        enabled: limit the torque (on by default).
+        effort: |τ| limit per joint [Nm], one value or one per joint; empty: the model's effort
+            limits.
+        rate: |dτ/dt| limit [Nm/ms], one value or one per joint; it starts from the first
+            tick's command. 0: no rate limit.
+        task_velocity: bound on the speed (kp/kd)·e that a position task commands
+            [m/s, rad/s]: a far target is approached at this speed at most; 0: unbounded. Below
+            a relative σ of 5 × hierarchy.singular_start this bound shrinks with the level's σ,
+            to a fifth of it at most, so a singularity is approached slowly.
+        task_acceleration: bound on |ẍ_c| of each position task [m/s²]; 0: unbounded.
+        task_angular_velocity, task_angular_acceleration: the same two bounds for orientation
+            tasks, on the rate of ε (≈ half the angle) [rad/s, rad/s²].
+        term_bound: scale each task level's torque, and the null space's, as a whole to an
+            equal share of what gravity and Coriolis leave of the effort limits, so that the
+            demand stays within them (a scaled term stays in the range of J̄_iᵀ: priority kept).
+    """
+
+    enabled: bool = True
+    effort: list[float] = dataclasses.field(default_factory=list)
+    rate: list[float] = dataclasses.field(default_factory=lambda: [1.0])
+    task_velocity: float = 0.5
+    task_acceleration: float = 5.0
+    task_angular_velocity: float = 4.0
+    task_angular_acceleration: float = 20.0
+    term_bound: bool = True
+
+
+@dataclasses.dataclass
+class SafetyConfig:
+    """The fallback of §5.4: compliant joint impedance when the observer sees a large torque.
+
+    Args:
+        enabled: supervise (on by default; needs `limits.enabled`).
+        engage: switch to the fallback when any |r_j| passes this fraction of its torque limit.
+        release: the tasks resume once every |r_j| has stayed below this fraction ...
+        dwell: ... for this long [s].
+        blend: duration of the smooth hand-over, both ways [s].
+        stiffness: K of the fallback's joint impedance [Nm/rad], one value or one per joint.
+        damping: B of the fallback [Nm s/rad].
+    """
+
+    enabled: bool = True
+    engage: float = 0.25
+    release: float = 0.1
+    dwell: float = 0.5
+    blend: float = 0.05
+    stiffness: list[float] = dataclasses.field(default_factory=lambda: [150.0])
+    damping: float = 15.0
 
 
 @dataclasses.dataclass
@@ -189,6 +254,8 @@ class Scenario:
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     robot_variants: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
     controller: str = "prioritized"
+    limits: LimitsConfig = dataclasses.field(default_factory=LimitsConfig)
+    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -311,6 +378,7 @@ def resolved(scenario: Scenario) -> Scenario:
         raise ConfigError("hierarchy.damping", s.hierarchy.damping, "a number >= 0")
     _check_task_names(s)
     _check_magnitudes(s)
+    _check_safety(s, n)
     return s
 
 
@@ -361,6 +429,53 @@ def _check_magnitudes(s: Scenario) -> None:
             )
 
 
+def _check_safety(s: Scenario, n: int) -> None:
+    """The singularity thresholds, the limits and the supervisor's thresholds."""
+    h = s.hierarchy
+    if h.singular_start != 0.0 and not 0.0 < h.singular_end < h.singular_start <= 1.0:
+        raise ConfigError(
+            "hierarchy.singular_end",
+            [h.singular_start, h.singular_end],
+            "0 < singular_end < singular_start <= 1 (or singular_start: 0 to turn it off)",
+        )
+    if not (np.isfinite(h.singular_damping) and h.singular_damping >= 0):
+        raise ConfigError("hierarchy.singular_damping", h.singular_damping, "a number >= 0 [1/s]")
+    lim = s.limits
+    for name in ("effort", "rate"):
+        value = getattr(lim, name)
+        arr = np.asarray(value, dtype=float)
+        ok = arr.size in ((0, 1, n) if name == "effort" else (1, n))
+        if (
+            not ok
+            or not np.all(np.isfinite(arr))
+            or np.any(arr < 0)
+            or (name == "effort" and np.any(arr == 0))
+        ):
+            what = "positive" if name == "effort" else "non-negative"
+            raise ConfigError(f"limits.{name}", value, f"one or {n} {what} numbers")
+    for name in (
+        "task_velocity",
+        "task_acceleration",
+        "task_angular_velocity",
+        "task_angular_acceleration",
+    ):
+        value = getattr(lim, name)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"limits.{name}", value, "a number >= 0")
+    sup = s.safety
+    if not (np.isfinite(sup.engage) and 0 < sup.engage):
+        raise ConfigError("safety.engage", sup.engage, "a positive fraction of the torque limits")
+    if not (np.isfinite(sup.release) and 0 < sup.release < sup.engage):
+        raise ConfigError("safety.release", sup.release, f"in (0, safety.engage = {sup.engage})")
+    for name in ("dwell", "blend", "damping"):
+        value = getattr(sup, name)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"safety.{name}", value, "a number >= 0")
+    K = np.asarray(sup.stiffness, dtype=float)
+    if K.size not in (1, n) or not np.all(np.isfinite(K)) or np.any(K < 0):
+        raise ConfigError("safety.stiffness", sup.stiffness, f"one or {n} numbers >= 0 [Nm/rad]")
+
+
 def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
     """A world axis of one point may be under force or position control in a level, not both."""
     seen: dict[tuple, tuple[str, int]] = {}
@@ -386,9 +501,11 @@ __all__ = [
     "BoxConfig",
     "HierarchyConfig",
     "LevelConfig",
+    "LimitsConfig",
     "NullSpaceConfig",
     "ObserverConfig",
     "PushConfig",
+    "SafetyConfig",
     "Scenario",
     "SensorConfig",
     "TaskConfig",

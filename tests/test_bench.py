@@ -31,10 +31,10 @@ def test_idc_diagram_holds_its_configuration():
 
 
 def test_actuation_source_is_the_torque_sum():
-    """The tick is timed on the port that drives the plant's actuation."""
+    """The tick is timed on the port that drives the plant's actuation: the torque limiter."""
     built = build_scenario(load_scenario("case3"))
     port = _actuation_source(built)
-    assert port.get_system().get_name() in ("torque_sum", "torque_limiter")
+    assert port.get_system().get_name() == "limiter"
 
 
 def test_bench_case_reports_a_ratio():

@@ -15,14 +15,16 @@ the controller at tick k reuses them from the cache.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
-from drake_prioctl.errors import ConfigError
+from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize
+from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import TaskKinematics
 
 
@@ -188,6 +190,9 @@ class TaskHierarchy(LeafSystem):
         q_reference: configuration used to choose the Ott column splits, (nq,).
         method: "ott" (continuous) or "svd".
         damping: damped-least-squares λ of Remark 4 (0 = exact).
+        sigma_start, sigma_end: the singularity handling of `prioritize` (0 = off): directions
+            of a level whose relative σ falls below `sigma_start` leave the task smoothly, and are
+            gone below `sigma_end`; each `Level.sigma` reports the level's relative σ_min.
     """
 
     def __init__(
@@ -198,8 +203,11 @@ class TaskHierarchy(LeafSystem):
         q_reference,
         method: str = "ott",
         damping: float = 0.0,
+        sigma_start: float = 0.0,
+        sigma_end: float = 0.0,
     ):
         super().__init__()
+        self._sigma = dict(sigma_start=float(sigma_start), sigma_end=float(sigma_end))
         self._plant = plant
         self._levels = tuple(tuple(level) for level in _stack_levels(levels))
         self._method = method
@@ -214,7 +222,11 @@ class TaskHierarchy(LeafSystem):
         plant.SetPositions(self._ctx, q_reference)
         M = plant.CalcMassMatrix(self._ctx)
         jacobians = [self._jacobian(level, self._ctx) for level in self._levels]
-        self._columns = prioritize(M, jacobians, method=method, damping=self._damping).columns
+        if self._sigma["sigma_start"] > 0.0:
+            self._check_structural_rank(plant, q_reference, method)
+        self._columns = prioritize(
+            M, jacobians, method=method, damping=self._damping, **self._sigma
+        ).columns
         self._dynamics_input = self.DeclareAbstractInputPort(
             "arm_dynamics", AbstractValue.Make(None)
         )
@@ -223,6 +235,30 @@ class TaskHierarchy(LeafSystem):
             lambda: AbstractValue.Make(None),
             self._calc_snapshot,
             prerequisites_of_calc={self.input_port_ticket(self._dynamics_input.get_index())},
+        )
+
+    def _check_structural_rank(self, plant, q_reference, method) -> None:
+        """Refuse a stack that is rank-deficient everywhere (dependent rows, e.g. a duplicated
+        task): the singularity handling is for configurations, not for a stack that cannot be
+        prioritized. A stack singular at `q_reference` only (a singular start) is accepted."""
+        ctx = plant.CreateDefaultContext()
+        errors = []
+        offset = 0.1 * np.sin(np.arange(1, q_reference.size + 1))  # a generic nearby config
+        for q in (q_reference, q_reference + offset):
+            plant.SetPositions(ctx, q)
+            try:
+                prioritize(
+                    plant.CalcMassMatrix(ctx),
+                    [self._jacobian(level, ctx) for level in self._levels],
+                    method=method,
+                    damping=self._damping,
+                )
+                return
+            except HierarchyError as e:
+                errors.append(e)
+        raise HierarchyError(
+            f"{errors[0]}; the stack is rank-deficient at nearby configurations too, so its rows "
+            "depend on each other (not a singularity the handling could leave)"
         )
 
     def _jacobian(self, level, context) -> np.ndarray:
@@ -261,6 +297,7 @@ class TaskHierarchy(LeafSystem):
             method=self._method,
             damping=self._damping,
             nullspace_dot=False,
+            **self._sigma,
             check=False,  # shapes fixed and validated at construction; inputs from the plant
         )
         bias = [np.concatenate([k.bias for k in kinematics[0]])]
@@ -271,6 +308,34 @@ class TaskHierarchy(LeafSystem):
 
     def _calc_snapshot(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.compute(self._dynamics_input.Eval(context)))
+
+
+def bounded(command: np.ndarray, limit: float) -> np.ndarray:
+    """`command` scaled down to norm `limit` when longer (limit 0: unchanged); direction kept."""
+    if limit <= 0.0:
+        return command
+    norm = math.sqrt(float(np.dot(command, command)))
+    return command * (limit / norm) if norm > limit else command
+
+
+def saturated_command(
+    kp: np.ndarray,
+    kd: np.ndarray,
+    error: np.ndarray,
+    xdot: np.ndarray,
+    max_velocity: float,
+    max_acceleration: float,
+) -> np.ndarray:
+    """kp e − kd ẋ written as kd (v_d − ẋ), v_d = (kp/kd) e bounded to |v_d| ≤ max_velocity.
+
+    Identical to eqs 24–25 while |v_d| is within the bound (the shipped cases), so a far target
+    is approached at a bounded speed instead of with a huge acceleration; the result is then
+    bounded to |ẍ_c| ≤ max_acceleration. 0 turns a bound off.
+    """
+    v_d = (kp / kd) * error
+    if max_velocity > 0.0:
+        v_d = bounded(v_d, max_velocity)
+    return bounded(kd * (v_d - xdot), max_acceleration)
 
 
 class TaskLevelController(LeafSystem):
@@ -304,6 +369,23 @@ class TaskLevelController(LeafSystem):
         num_velocities: nv of the robot.
         compensate: add the observer term.
         time_step: the controller period [s], for the force integral.
+        singular_damping: b_s [1/s]: near a singularity, the directions the hierarchy takes from
+            the task are damped instead, −b_s J̄_iᵀ D ẋ̄_i with D = `Level.singular_damping`
+            (an inertia, zero away from singularities): passive, bounded, and only there.
+        max_velocity, max_acceleration: bounds on the commanded speed (kp/kd) e and on |ẍ_c| of
+            each position task [m/s, m/s²] (0 = none), see `saturated_command`: a far target
+            cannot demand more than the limits allow.
+        max_angular_velocity, max_angular_acceleration: the same for orientation tasks, on the
+            rate of ε (≈ half the angle) [rad/s, rad/s²].
+        slow_sigma, slowest: below relative σ `slow_sigma` the speed bound of the position tasks
+            shrinks in proportion to the level's σ, down to the fraction `slowest` of it (0: no
+            slowing): near a singularity the same task speed needs joint speeds growing as 1/σ.
+            (Orientation tasks are not slowed: a level mixing rotation and position rows has a
+            low relative σ from its units alone, as Case II's level 1, about 0.056.)
+        torque_limit, torque_share: with the effort limits τ_max (nv,) [Nm] (None: no bound),
+            the level's torque is scaled down as a whole to within `headroom`(τ_max,
+            torque_share, C q̇ − τ_g): its share of what gravity and Coriolis leave. Scaling keeps
+            it in the range of J̄_iᵀ, so the levels above are not disturbed (eq 13).
     """
 
     def __init__(
@@ -314,8 +396,26 @@ class TaskLevelController(LeafSystem):
         num_velocities: int,
         compensate: bool = True,
         time_step: float = 1e-3,
+        singular_damping: float = 0.0,
+        max_velocity: float = 0.0,
+        max_acceleration: float = 0.0,
+        max_angular_velocity: float = 0.0,
+        max_angular_acceleration: float = 0.0,
+        torque_limit=None,
+        torque_share: float = 1.0,
+        slow_sigma: float = 0.0,
+        slowest: float = 0.2,
     ):
         super().__init__()
+        self._slow_sigma = float(slow_sigma)
+        self._slowest = float(slowest)
+        self._bounds = {
+            "position": (float(max_velocity), float(max_acceleration)),
+            "orientation": (float(max_angular_velocity), float(max_angular_acceleration)),
+        }
+        self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        self._torque_share = float(torque_share)
+        self._singular_damping = float(singular_damping)
         self._level = int(level)
         self._tasks = tuple(tasks)
         dims = [t.dim for t in self._tasks]
@@ -381,10 +481,26 @@ class TaskLevelController(LeafSystem):
         kinematics = snapshot.kinematics[self._level]
         xdot_bar = np.split(snapshot.xdot_bar[self._level], self._split)
         integrals = self._integrals(integral)
+        slow = 1.0
+        if self._slow_sigma > 0.0:  # near a singularity joint speeds grow as 1/σ: slow down
+            sigma = snapshot.hierarchy.levels[self._level].sigma
+            slow = min(1.0, max(sigma / self._slow_sigma, self._slowest))
         out = []
         for i, (task, kin, xd) in enumerate(zip(self._tasks, kinematics, xdot_bar, strict=True)):
             if task.kind == "force":
                 out.append(task.command(kin, xd, force, integrals[i]))
+            elif self._bounds[task.kind] != (0.0, 0.0):
+                v_max, a_max = self._bounds[task.kind]
+                out.append(
+                    saturated_command(
+                        task.kp,
+                        task.kd,
+                        task.error(kin),
+                        xd,
+                        v_max * slow if task.kind == "position" else v_max,
+                        a_max,
+                    )
+                )
             else:
                 out.append(task.command(kin, xd))
         return np.concatenate(out)
@@ -403,7 +519,13 @@ class TaskLevelController(LeafSystem):
             f -= level.Lambda @ (level.Jbar_Minv @ r)
         for i in self._force_tasks:
             f[self._slices[i]] += self._tasks[i].measured(force)
-        return level.Jbar.T @ f
+        if level.singular_damping is not None and self._singular_damping > 0.0:
+            f -= self._singular_damping * (level.singular_damping @ snapshot.xdot_bar[self._level])
+        tau = level.Jbar.T @ f
+        if self._torque_limit is None:
+            return tau
+        dyn = snapshot.dynamics
+        return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
 
     def _force(self, context: Context):
         if self._force_input is None:
@@ -459,10 +581,23 @@ class NullSpaceImpedance(LeafSystem):
         stiffness: K_l,p per joint [Nm/rad], scalar or (nv,).
         damping: B_l [Nm s/rad], a positive scalar (B_l = b I on the null-space coordinates).
         full_joint_space: Section 5.4's fallback, Z = I.
+        torque_limit, torque_share: as for `TaskLevelController`: the torque is scaled down to
+            its share of the effort limits (None) left by gravity and Coriolis (None: no bound).
     """
 
-    def __init__(self, *, q_desired, stiffness, damping: float, full_joint_space: bool = False):
+    def __init__(
+        self,
+        *,
+        q_desired,
+        stiffness,
+        damping: float,
+        full_joint_space: bool = False,
+        torque_limit=None,
+        torque_share: float = 1.0,
+    ):
         super().__init__()
+        self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        self._torque_share = float(torque_share)
         q_desired = np.asarray(q_desired, dtype=float).reshape(-1)
         n = q_desired.size
         if not np.all(np.isfinite(q_desired)):
@@ -497,7 +632,10 @@ class NullSpaceImpedance(LeafSystem):
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
         f = Z @ (self.stiffness * q_tilde - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
-        return null.Jbar.T @ f
+        tau = null.Jbar.T @ f
+        if self._torque_limit is None:
+            return tau
+        return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
 
     def _calc_torque(self, context: Context, output) -> None:
         output.SetFromVector(self.torque(self._hierarchy_input.Eval(context)))

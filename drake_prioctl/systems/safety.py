@@ -1,0 +1,432 @@
+"""The safety layer between the controller and the robot: a torque limiter that keeps priority.
+
+The per-tick math is in pure numpy functions (`limit_torque`), which the LeafSystems call.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
+
+from drake_prioctl.errors import ConfigError
+
+
+def _max_scale(base: np.ndarray, term: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The largest α ∈ [0, 1] with lo ≤ base + α term ≤ hi on every joint; −1 if α = 0 fails.
+
+    The constraint is linear in α, so each joint gives an interval of α; their intersection with
+    [0, 1] is an interval [a, b] and b is returned when a ≤ b.
+    """
+    if np.any(base < lo) or np.any(base > hi):
+        return -1.0
+    alpha = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(term > 0.0, (hi - base) / term, np.inf)
+        down = np.where(term < 0.0, (lo - base) / term, np.inf)
+    alpha = min(alpha, float(up.min()), float(down.min()))
+    return max(alpha, 0.0)
+
+
+def within(tau: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """`tau` scaled down (direction kept) so that |τ_j| ≤ limit_j (> 0) on every joint."""
+    ratio = float((np.abs(tau) / limit).max())  # limit > 0 (see headroom)
+    return tau / ratio if ratio > 1.0 else tau
+
+
+def headroom(effort: np.ndarray, share: float, base: np.ndarray) -> np.ndarray:
+    """The bound share · max(τ_max − |base|, 0) per joint [Nm]: one term's part of what the
+    never-shed base (gravity, Coriolis) leaves. With shares summing to 1 over the terms, the
+    demand base + Σ terms cannot exceed the limits."""
+    return share * np.maximum(effort - np.abs(base), 1e-9)  # > 0: `within` divides by it
+
+
+def limit_torque(
+    base: np.ndarray,
+    terms: list[np.ndarray],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    effort: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The applied torque within [lo, hi], shedding `terms` from the last one to the first.
+
+    `base` (nv,) is never shed (gravity and Coriolis compensation); `terms` are the torques in
+    priority order, highest first (level 1, …, level l−1, then the null space). While the demand
+    base + Σ terms leaves the box, the last term still in is scaled down (to zero if need be)
+    before the one above it is touched: the null space goes first, then the lowest level, level 1
+    last. A term scaled by α keeps its direction, so the levels above it are not disturbed
+    (J̄_iᵀ of different levels are dynamically decoupled, eq 14). If even `base` alone leaves the
+    box, each joint is clipped: the final guard. When the box is the rate limit's (`effort`
+    given, the box inside [−effort, effort]) and `base` alone leaves it, the terms are shed
+    against the effort limits only and the result is clipped to the box, so that a torque that
+    may not change fast enough keeps its priority structure as far as it can.
+
+    Returns (applied torque, the scale α of each term, whether joints had to be clipped).
+    """
+    scales = np.ones(len(terms))
+    kept = base + sum(terms) if terms else base.copy()
+    if np.all(kept >= lo) and np.all(kept <= hi):
+        return kept, scales, False
+    if effort is not None and (np.any(base < lo) or np.any(base > hi)):
+        kept, scales, _ = limit_torque(base, terms, -effort, effort)
+        return np.clip(kept, lo, hi), scales, True
+    for k in range(len(terms) - 1, -1, -1):
+        below = base + sum(terms[:k]) if k else base
+        alpha = _max_scale(below, terms[k], lo, hi)
+        if alpha >= 0.0:
+            scales[k] = alpha
+            return below + alpha * terms[k], scales, False
+        scales[k] = 0.0
+    return np.clip(base, lo, hi), scales, True
+
+
+class TorqueLimiter(LeafSystem):
+    """Effort and rate limits on the commanded torque that shed the lowest priority first.
+
+    The demand is τ_d = base + Σ_k w_k term_k with w_k = `task_weight_commanded` (1 when not
+    connected; the safety supervisor lowers it in its fallback); `limit_torque` brings it within
+    [max(−τ_max, τ_prev − ρ h), min(τ_max, τ_prev + ρ h)], where τ_prev is the torque the plant
+    applied over the last step (`actuation_measured`, kept in the discrete state by the periodic
+    update; the output does not feed through it) and ρ the rate limit. The first tick has no
+    τ_prev: the rate limit starts from the first tick's command, so holding gravity at t = 0 is
+    not clipped.
+
+    .. pydrake_system::
+
+        name: TorqueLimiter
+        input_ports:
+        - base_generalized_force_commanded
+        - term_1_generalized_force_commanded
+        - ...
+        - term_m_generalized_force_commanded
+        - task_weight_commanded
+        - actuation_measured
+        output_ports:
+        - generalized_force_commanded
+        - generalized_force_desired
+        - limiting_estimated
+
+    `limiting_estimated` is [α_1 … α_m, clipped]: the scale of each term and 1 when the final
+    per-joint guard acted.
+
+    Args:
+        num_velocities: nv.
+        num_terms: m, the shed-able terms in priority order (the levels, then the null space).
+        effort: τ_max per joint [Nm], (nv,).
+        rate: ρ per joint [Nm/s], (nv,); 0 for no rate limit.
+        time_step: the controller period h [s].
+    """
+
+    def __init__(self, *, num_velocities: int, num_terms: int, effort, rate, time_step: float):
+        super().__init__()
+        n = int(num_velocities)
+        self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
+        self._rate = np.broadcast_to(np.asarray(rate, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(self._effort)) or np.any(self._effort <= 0):
+            raise ConfigError("limits.effort", list(effort), f"{n} positive limits [Nm]")
+        if not np.all(np.isfinite(self._rate)) or np.any(self._rate < 0):
+            raise ConfigError("limits.rate", list(rate), f"{n} non-negative limits")
+        self._step = self._rate * float(time_step)  # the largest change in one tick [Nm]
+        self._h = float(time_step)
+        self.effort = self._effort
+        self.rate = self._rate
+        self._base = self.DeclareVectorInputPort("base_generalized_force_commanded", n)
+        self._terms = [
+            self.DeclareVectorInputPort(f"term_{k + 1}_generalized_force_commanded", n)
+            for k in range(int(num_terms))
+        ]
+        self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
+        self._applied = self.DeclareVectorInputPort("actuation_measured", n)
+        # [τ_prev (nv), started (1)]
+        self._previous = self.DeclareDiscreteState(n + 1)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+        tickets = {self.input_port_ticket(p.get_index()) for p in [self._base, *self._terms]}
+        tickets |= {
+            self.input_port_ticket(self._weight.get_index()),
+            self.discrete_state_ticket(self._previous),
+        }
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded", n, self._calc_applied, prerequisites_of_calc=tickets
+        )
+        self.DeclareVectorOutputPort(
+            "generalized_force_desired", n, self._calc_demand, prerequisites_of_calc=tickets
+        )
+        self.DeclareVectorOutputPort(
+            "limiting_estimated",
+            len(self._terms) + 1,
+            self._calc_limiting,
+            prerequisites_of_calc=tickets,
+        )
+        self._cache = self.DeclareCacheEntry(
+            "limited",
+            ValueProducer(allocate=lambda: AbstractValue.Make(None), calc=self._calc_limited),
+            prerequisites_of_calc=tickets,
+        )
+
+    def box(self, previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds [lo, hi] of this tick, (nv,) each, from the discrete state."""
+        n = self._effort.size
+        lo, hi = -self._effort, self._effort.copy()
+        if previous[n] > 0.5:
+            rated = self._step > 0.0
+            tau = previous[:n]
+            lo = np.where(rated, np.maximum(lo, tau - self._step), lo)
+            hi = np.where(rated, np.minimum(hi, tau + self._step), hi)
+        return lo, hi
+
+    def _inputs(self, context: Context):
+        weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
+        base = self._base.Eval(context)
+        terms = [weight * p.Eval(context) for p in self._terms]
+        return base, terms
+
+    def _calc_limited(self, context: Context, value) -> None:
+        base, terms = self._inputs(context)
+        lo, hi = self.box(context.get_discrete_state(self._previous).get_value())
+        demand = base + sum(terms) if terms else base
+        applied, scales, clipped = limit_torque(base, terms, lo, hi, self._effort)
+        value.set_value((demand, applied, np.append(scales, float(clipped))))
+
+    def _limited(self, context: Context):
+        return self._cache.Eval(context)
+
+    def _calc_applied(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._limited(context)[1])
+
+    def _calc_demand(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._limited(context)[0])
+
+    def _calc_limiting(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._limited(context)[2])
+
+    def _update(self, context: Context, discrete_state) -> None:
+        discrete_state.set_value(self._previous, np.append(self._applied.Eval(context), 1.0))
+
+
+# The supervisor's discrete state, by slot: mode (0 tasks, 1 fallback), β (blend, 0 → 1),
+# calm time [s], then the last engagement: time, joint, value; then q_hold (nv).
+_MODE, _BLEND, _CALM, _T, _JOINT, _VALUE, _HOLD = range(7)
+
+
+def supervise(
+    memory: np.ndarray,
+    q: np.ndarray,
+    ratio: np.ndarray,
+    residual: np.ndarray,
+    t: float,
+    h: float,
+    engage: float,
+    release: float,
+    dwell: float,
+    blend: float,
+) -> np.ndarray:
+    """One tick of the §5.4 supervisor: the next discrete state from this one (pure).
+
+    `ratio` (nv,) is |r_j| / τ_max,j. A joint above `engage` switches to the fallback at once,
+    holding the configuration q of this tick; the fallback is left once every joint has stayed
+    below `release` for `dwell` seconds. β moves toward the mode at 1/`blend` per second, so
+    the hand-over both ways is a ramp, not a jump.
+    """
+    m = memory.copy()
+    if m[_MODE] < 0.5:
+        j = int(np.argmax(ratio))
+        if ratio[j] > engage:
+            m[_MODE], m[_CALM], m[_T], m[_JOINT], m[_VALUE] = 1.0, 0.0, t, j, residual[j]
+            m[_HOLD:] = q
+    else:
+        m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
+        if m[_CALM] >= dwell - 1e-12:
+            m[_MODE], m[_CALM] = 0.0, 0.0
+    step = h / blend if blend > 0.0 else 1.0
+    m[_BLEND] = float(np.clip(m[_BLEND] + (step if m[_MODE] > 0.5 else -step), 0.0, 1.0))
+    return m
+
+
+class SafetySupervisor(LeafSystem):
+    """The fallback of §5.4: compliant joint impedance in the full joint space when the
+    observer's estimate of the external torque passes a limit.
+
+    Each tick `supervise` compares |r_j| with `engage` τ_max,j (a fraction of the torque limits).
+    Past it, the tasks are handed over within one tick to K (q_hold − q) − B q̇ through all joints,
+    holding the configuration of that tick, with β ramping over `blend` seconds:
+    `task_weight_commanded` = 1 − β multiplies every task term in the `TorqueLimiter`, and
+    `generalized_force_commanded` = β (K (q_hold − q) − B q̇) is added to its base. When every
+    |r_j| has stayed below `release` τ_max,j for `dwell` seconds, β ramps back to 0 and the tasks
+    re-approach their targets from where the arm is, through their bounded commands — no jump.
+    All of it lives in the discrete state.
+
+    .. pydrake_system::
+
+        name: SafetySupervisor
+        input_ports:
+        - state_estimated
+        - external_generalized_force_estimated
+        output_ports:
+        - task_weight_commanded
+        - generalized_force_commanded
+        - safety_state_estimated
+
+    `safety_state_estimated` is [mode, β, time, joint, value] of the last engagement.
+
+    Args:
+        num_velocities: nv (= nq for the arm).
+        effort: τ_max per joint [Nm], (nv,).
+        engage, release: thresholds as fractions of τ_max (release < engage).
+        dwell: time below `release` before the tasks resume [s].
+        blend: duration of the hand-over ramp [s].
+        stiffness: K per joint [Nm/rad], (nv,).
+        damping: B [Nm s/rad].
+        time_step: the controller period [s].
+    """
+
+    def __init__(
+        self,
+        *,
+        num_velocities: int,
+        effort,
+        engage: float,
+        release: float,
+        dwell: float,
+        blend: float,
+        stiffness,
+        damping: float,
+        time_step: float,
+    ):
+        super().__init__()
+        n = int(num_velocities)
+        self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
+        self._K = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,)).copy()
+        self._B = float(damping)
+        self._h = float(time_step)
+        self._args = dict(engage=engage, release=release, dwell=dwell, blend=blend)
+        self.effort = self._effort
+        self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
+        self._residual = self.DeclareVectorInputPort("external_generalized_force_estimated", n)
+        self._memory = self.DeclareDiscreteState(_HOLD + n)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+        memory_ticket = {self.discrete_state_ticket(self._memory)}
+        self.DeclareVectorOutputPort(
+            "task_weight_commanded", 1, self._calc_weight, prerequisites_of_calc=memory_ticket
+        )
+        self.DeclareVectorOutputPort(
+            "generalized_force_commanded",
+            n,
+            self._calc_torque,
+            prerequisites_of_calc=memory_ticket | {self.input_port_ticket(self._state.get_index())},
+        )
+        self.DeclareVectorOutputPort(
+            "safety_state_estimated", 5, self._calc_state, prerequisites_of_calc=memory_ticket
+        )
+
+    def _memory_value(self, context: Context) -> np.ndarray:
+        return context.get_discrete_state(self._memory).get_value()
+
+    def _calc_weight(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector([1.0 - self._memory_value(context)[_BLEND]])
+
+    def _calc_torque(self, context: Context, output: BasicVector) -> None:
+        m = self._memory_value(context)
+        x = self._state.Eval(context)
+        n = self._effort.size
+        if m[_BLEND] <= 0.0:
+            output.SetFromVector(np.zeros(n))
+            return
+        q, v = x[:n], x[n:]
+        output.SetFromVector(m[_BLEND] * (self._K * (m[_HOLD:] - q) - self._B * v))
+
+    def _calc_state(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(
+            self._memory_value(context)[:_HOLD][[_MODE, _BLEND, _T, _JOINT, _VALUE]]
+        )
+
+    def _update(self, context: Context, discrete_state) -> None:
+        x = self._state.Eval(context)
+        r = self._residual.Eval(context)
+        n = self._effort.size
+        memory = supervise(
+            self._memory_value(context),
+            x[:n],
+            np.abs(r) / self._effort,
+            r,
+            context.get_time(),
+            self._h,
+            **self._args,
+        )
+        discrete_state.set_value(self._memory, memory)
+
+
+def track_singular(memory: np.ndarray, sigma: np.ndarray, t: float, threshold: float) -> np.ndarray:
+    """One tick of the singularity events: per level [active, start, min σ] (pure).
+
+    A level is in an event while its relative σ_min is below `threshold`; the event keeps its
+    start time and the smallest σ seen, until σ comes back above the threshold.
+    """
+    m = memory.reshape(-1, 3).copy()
+    below = sigma < threshold
+    starting = below & (m[:, 0] < 0.5)
+    m[starting, 1] = t
+    m[starting, 2] = sigma[starting]
+    m[below, 2] = np.minimum(m[below, 2], sigma[below])
+    m[:, 0] = below
+    return m.reshape(-1)
+
+
+class SingularityMonitor(LeafSystem):
+    """Every level's conditioning and its singularity events, each tick (Remark 4).
+
+    Reads each level's relative σ_min (`Level.sigma`, set by the hierarchy's singularity
+    handling) and keeps, per level, whether it is in an event (σ below `threshold`), when the
+    event started and the smallest σ so far, in its discrete state (`track_singular`). A lower
+    level that loses rank to the levels above shows here: none vanishes silently.
+
+    .. pydrake_system::
+
+        name: SingularityMonitor
+        input_ports:
+        - hierarchy
+        output_ports:
+        - relative_sigma_estimated
+        - singularity_events_estimated
+
+    `singularity_events_estimated` is [active, start, min σ] for each task level.
+
+    Args:
+        num_levels: the task levels (l − 1).
+        threshold: the relative σ below which a level is singular (hierarchy.singular_start).
+        time_step: the controller period [s].
+    """
+
+    def __init__(self, *, num_levels: int, threshold: float, time_step: float):
+        super().__init__()
+        self._levels = int(num_levels)
+        self._threshold = float(threshold)
+        self._hierarchy = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
+        self._memory = self.DeclareDiscreteState(3 * self._levels)
+        self.DeclarePeriodicDiscreteUpdateEvent(float(time_step), 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "relative_sigma_estimated",
+            self._levels,
+            self._calc_sigma,
+            prerequisites_of_calc={self.input_port_ticket(self._hierarchy.get_index())},
+        )
+        self.DeclareVectorOutputPort(
+            "singularity_events_estimated",
+            3 * self._levels,
+            self._calc_events,
+            prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
+        )
+
+    def _sigma(self, context: Context) -> np.ndarray:
+        levels = self._hierarchy.Eval(context).hierarchy.levels[: self._levels]
+        return np.array([level.sigma for level in levels])
+
+    def _calc_sigma(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._sigma(context))
+
+    def _calc_events(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._memory).get_value())
+
+    def _update(self, context: Context, discrete_state) -> None:
+        memory = context.get_discrete_state(self._memory).get_value()
+        discrete_state.set_value(
+            self._memory,
+            track_singular(memory, self._sigma(context), context.get_time(), self._threshold),
+        )
