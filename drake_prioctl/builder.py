@@ -8,13 +8,18 @@ import dataclasses
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import (
+    Adder,
+    DiscreteTimeDelay,
+    ZeroOrderHold,
+)
 
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.models import get_robot
+from drake_prioctl.robot_errors import per_joint
 from drake_prioctl.scenarios import Scenario, finite_array, resolved
-from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, add_scene
+from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, add_scene, make_model_plant
 from drake_prioctl.systems.controller import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
@@ -22,8 +27,10 @@ from drake_prioctl.systems.controller import (
     TaskHierarchy,
     TaskLevelController,
 )
+from drake_prioctl.systems.friction import JointFriction
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
+from drake_prioctl.systems.sensing import JitteredDelay, JointSensing, low_pass_filter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
@@ -96,15 +103,28 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
 
 
 def add_controller(
-    builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    scenario: Scenario,
+    *,
+    model_plant: MultibodyPlant | None = None,
 ) -> dict[str, object]:
     """Wire the whole controller–observer of `scenario` to `plant` (finalized, in `builder`).
 
+    `plant` is the simulated robot; the controller computes with `model_plant`, a standalone
+    plant of the nominal robot (by default `make_model_plant` of the scenario's robot and tool),
+    never with `plant`: the simulated robot's `robot_errors` stay unknown to it. It reads the
+    robot through the scenario's `sensing` (see `add_sensing`) and drives it through
+    `connect_actuation`.
+
     Systems are added by name: "dynamics", "hierarchy", "level_1" … "level_{l-1}", "nullspace",
-    "gravity_coriolis", "observer", "torque_sum"; the sum drives the plant's actuation input and
-    the observer reads the plant's net actuation. Returns the systems by name.
+    "gravity_coriolis", "observer", "torque_sum", "command_sent", and the sensing systems.
+    Returns the systems by name, with the model under "model_plant".
     """
     s = resolved(scenario)
+    if model_plant is None:
+        model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    sim_plant, plant = plant, model_plant  # below, `plant` is the controller's model
     levels = make_tasks(plant, s)
     # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level or a
     # singular start is reported here, before anything is added to the builder.
@@ -120,7 +140,7 @@ def add_controller(
         q = [round(float(x), 4) for x in s.q_initial]
         raise HierarchyError(f"at q_initial = {q}: {e} (scenario field hierarchy.damping)") from e
     n = plant.num_velocities()
-    systems: dict[str, object] = {}
+    systems: dict[str, object] = {"model_plant": model_plant}
     needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
     dynamics = builder.AddNamedSystem(
         "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
@@ -179,42 +199,206 @@ def add_controller(
         builder.Connect(hierarchy.GetOutputPort("hierarchy"), reader.GetInputPort("hierarchy"))
     for reader in (hierarchy, observer, compensation):
         builder.Connect(dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics"))
-    builder.Connect(plant.get_state_output_port(), dynamics.GetInputPort("state_estimated"))
+    builder.Connect(
+        add_sensing(builder, sim_plant, s, systems), dynamics.GetInputPort("state_estimated")
+    )
     force_levels = [systems[f"level_{i + 1}"] for i, t in enumerate(levels) if _has_force(t)]
-    if plant.HasJointNamed(SENSOR_JOINT):
+    if sim_plant.HasJointNamed(SENSOR_JOINT):
+        # The sensor is hardware: it reads the simulated robot's reaction forces.
         sensor = builder.AddNamedSystem(
             "ft_sensor",
             ForceTorqueSensor(
-                plant=plant,
+                plant=sim_plant,
                 joint=SENSOR_JOINT,
                 tip_frame=TOOL_TIP_FRAME,
                 time_step=s.time_step,
                 noise_std=s.sensor.noise_std,
                 cutoff_hz=s.sensor.cutoff_hz,
                 seed=s.sensor.seed,
+                bias=s.sensor.bias,
             ),
         )
         systems["ft_sensor"] = sensor
-        builder.Connect(plant.get_state_output_port(), sensor.GetInputPort("state"))
+        builder.Connect(sim_plant.get_state_output_port(), sensor.GetInputPort("state"))
         builder.Connect(
-            plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces")
+            sim_plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces")
         )
         # The intentional contact is measured and excluded from the residual (eq 21).
-        builder.Connect(
+        contact = observer_sample(
+            builder,
+            s,
+            systems,
+            "observer_contact_hold",
             sensor.GetOutputPort("contact_generalized_force_measured"),
-            observer.GetInputPort("contact_generalized_force_measured"),
         )
+        if s.observer.contact_cutoff_hz > 0:
+            contact_filter = builder.AddNamedSystem(
+                "contact_filter",
+                low_pass_filter(
+                    size=n,
+                    cutoff_hz=s.observer.contact_cutoff_hz,
+                    time_step=s.time_step,
+                    field="observer.contact_cutoff_hz",
+                ),
+            )
+            builder.Connect(contact, contact_filter.get_input_port())
+            contact = contact_filter.get_output_port()
+            systems["contact_filter"] = contact_filter
+        builder.Connect(contact, observer.GetInputPort("contact_generalized_force_measured"))
         for level in force_levels:
             builder.Connect(
                 sensor.GetOutputPort("force_measured"), level.GetInputPort("force_measured")
             )
     elif force_levels:
         raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
-    builder.Connect(
-        plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
-    )
-    builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+    connect_actuation(builder, sim_plant, s, systems, total.get_output_port())
     return systems
+
+
+def sensing_is_ideal(s: Scenario) -> bool:
+    """Whether the controller reads the plant's true state (the default sensing)."""
+    c = s.sensing
+    return c.encoder_resolution == 0 and c.encoder_noise_std == 0 and c.velocity == "true"
+
+
+def add_sensing(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict
+) -> OutputPort:
+    """The state the controller reads: the plant's, or the "joint_sensing" measurement.
+
+    With the ideal defaults of `s.sensing` it is the plant's state port. Otherwise a
+    `JointSensing` system samples encoders and the velocity estimate once a tick; the
+    controller reads that sample when the plant next steps, and the observer, which updates after
+    that step, one tick later — so `observer_sample` holds its torque and contact inputs for one
+    tick too, and the three refer to the same step.
+    """
+    if sensing_is_ideal(s):
+        return plant.get_state_output_port()
+    c = s.sensing
+    sensing = builder.AddNamedSystem(
+        "joint_sensing",
+        JointSensing(
+            num_positions=plant.num_positions(),
+            resolution=c.encoder_resolution,
+            noise_std=c.encoder_noise_std,
+            differentiate=c.velocity == "differentiated",
+            cutoff_hz=c.velocity_cutoff_hz,
+            time_step=s.time_step,
+            seed=c.seed,
+        ),
+    )
+    builder.Connect(plant.get_state_output_port(), sensing.GetInputPort("state"))
+    systems["joint_sensing"] = sensing
+    return sensing.GetOutputPort("state_measured")
+
+
+def observer_sample(
+    builder: DiagramBuilder, s: Scenario, systems: dict, name: str, port: OutputPort
+) -> OutputPort:
+    """`port` as the observer must read it: held one tick ("name", a ZeroOrderHold) when the
+    state it reads is the sampled measurement of `add_sensing`, else unchanged."""
+    if sensing_is_ideal(s):
+        return port
+    hold = builder.AddNamedSystem(name, ZeroOrderHold(s.time_step, port.size()))
+    builder.Connect(port, hold.get_input_port())
+    systems[name] = hold
+    return hold.get_output_port()
+
+
+def tick_delay(ticks: int, n: int, h: float):
+    """A C++ system whose output when the plant steps is its input of `ticks` ticks before.
+
+    Measured on drake 1.51.1: a ZeroOrderHold(h) delays by one tick as the plant's step sees it,
+    and DiscreteTimeDelay(h, d) by d + 1 (its buffer holds the current sample too).
+    """
+    if ticks == 1:
+        return ZeroOrderHold(h, n)
+    return DiscreteTimeDelay(h, ticks - 1, n)
+
+
+def connect_actuation(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, command: OutputPort
+) -> None:
+    """The torque command to the motors, and the torque the observer integrates.
+
+    The command reaches the plant's actuation input directly, or `sensing.command_delay_ticks`
+    k later ("command_delay": `tick_delay`, or a JitteredDelay with `command_jitter_ticks`).
+
+    The observer integrates what a real controller knows: the command it sent for the step just
+    taken, k ticks late (the nominal FRI delay is known). That is the plant's net actuation
+    whenever the plant applies the command as sent — with no jitter and no effort clamping. With
+    jitter, it reads "command_sent", a jitter-free copy of the delay line, so the jitter is a
+    disturbance it does not know. (It cannot sample the command itself: in this event order a
+    system's update sees the plant's next state, not the one the command was computed from.)
+    The delay line samples the command in its update, which with the sampled measurement of
+    `add_sensing` sees exactly the controller's inputs of the step; with ideal sensing the force
+    integral and r of that sample are one tick older than the state.
+    """
+    observer = systems["observer"]
+    n = plant.num_velocities()
+    c = s.sensing
+    k = int(c.command_delay_ticks)
+    applied = command
+    known = plant.get_net_actuation_output_port()
+    if k > 0:
+        if c.command_jitter_ticks > 0:
+            delay = JitteredDelay(
+                size=n,
+                delay_ticks=k,
+                jitter_ticks=c.command_jitter_ticks,
+                time_step=s.time_step,
+                seed=c.seed,
+            )
+            sent = builder.AddNamedSystem("command_sent", tick_delay(k, n, s.time_step))
+            builder.Connect(command, sent.get_input_port())
+            systems["command_sent"] = sent
+            known = sent.get_output_port()
+        else:
+            delay = tick_delay(k, n, s.time_step)
+        systems["command_delay"] = builder.AddNamedSystem("command_delay", delay)
+        builder.Connect(command, delay.get_input_port())
+        applied = delay.get_output_port()
+    builder.Connect(
+        observer_sample(builder, s, systems, "observer_actuation_hold", known),
+        observer.GetInputPort("actuation_measured"),
+    )
+    builder.Connect(applied, plant.get_actuation_input_port())
+
+
+def add_joint_friction(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict
+) -> None:
+    """The simulated robot's Coulomb–Stribeck joint friction ("joint_friction"), when set.
+
+    It drives the plant's applied generalized force input. The viscous part is already in the
+    plant as joint damping (scene.add_true_robot).
+    """
+    f = s.robot_errors.friction
+    n = plant.num_velocities()
+    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
+    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    if not np.any(coulomb) and not np.any(static):
+        return
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, s.q_initial)
+    friction = builder.AddNamedSystem(
+        "joint_friction",
+        JointFriction(
+            num_velocities=n,
+            coulomb=coulomb,
+            static=static,
+            stribeck_velocity=f.stribeck_velocity,
+            smoothing_velocity=f.smoothing_velocity,
+            time_step=s.time_step,
+            inertia=np.diag(plant.CalcMassMatrix(context)),
+        ),
+    )
+    builder.Connect(plant.get_state_output_port(), friction.GetInputPort("state"))
+    builder.Connect(
+        friction.GetOutputPort("generalized_force"),
+        plant.get_applied_generalized_force_input_port(),
+    )
+    systems["joint_friction"] = friction
 
 
 def _has_force(tasks) -> bool:
@@ -227,8 +411,8 @@ class BuiltScenario:
 
     scenario: Scenario  # the resolved copy
     diagram: Diagram
-    plant: MultibodyPlant
-    systems: dict[str, object]
+    plant: MultibodyPlant  # the simulated robot
+    systems: dict[str, object]  # with the controller's model under "model_plant"
 
 
 def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
@@ -239,9 +423,15 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     s = resolved(scenario)
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_scene(
-        builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
+        builder,
+        robot=s.robot,
+        time_step=s.time_step,
+        environment=s.environment,
+        tool=s.tool,
+        robot_errors=s.robot_errors,
     )
     systems = add_controller(builder, plant, s)
+    add_joint_friction(builder, plant, s, systems)
     pushes = builder.AddNamedSystem(
         "pushes",
         PushSource(
@@ -304,7 +494,7 @@ def check_force_directions(built: BuiltScenario) -> None:
     the tool's force on it points from the tip into the box (f_d · d > 0, d toward the box).
     """
     s = built.scenario
-    plant = built.plant
+    plant = built.systems["model_plant"]  # the tasks' frames are the model's
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, s.q_initial)
     for k in range(len(s.levels)):
@@ -341,9 +531,14 @@ def check_force_directions(built: BuiltScenario) -> None:
 __all__ = [
     "BuiltScenario",
     "add_controller",
+    "add_joint_friction",
+    "add_sensing",
     "build_scenario",
     "check_force_directions",
     "check_initial_contact",
     "check_reach",
+    "connect_actuation",
+    "observer_sample",
+    "sensing_is_ideal",
     "make_tasks",
 ]

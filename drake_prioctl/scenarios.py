@@ -16,6 +16,13 @@ from pydrake.common.yaml import yaml_load_typed
 
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import ROBOTS, get_robot
+from drake_prioctl.robot_errors import (
+    JointFrictionConfig,
+    LinkErrorConfig,
+    PayloadConfig,
+    RobotErrorsConfig,
+    validate_robot_errors,
+)
 from drake_prioctl.scene import TOOL_TIP_FRAME, BoxConfig, ToolConfig
 from drake_prioctl.systems.observer import DISCRETISATIONS
 
@@ -70,10 +77,42 @@ class SensorConfig:
         noise_std: force noise [N] (off by default).
         cutoff_hz: first-order low-pass cutoff [Hz]; 0 for no filter (default).
         seed: noise seed.
+        bias: a constant force offset in the sensor frame [N] (an untared sensor).
     """
 
     noise_std: float = 0.0
     cutoff_hz: float = 0.0
+    seed: int = 0
+    bias: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+VELOCITY_SOURCES = ("true", "differentiated")
+
+
+@dataclasses.dataclass
+class SensingConfig:
+    """What the controller reads of the robot, and how its command reaches the motors.
+
+    The defaults are the ideal robot (true state, no delay). On the LWR over FRI the controller
+    gets encoder positions and its torque command is applied about one 1 ms cycle later.
+
+    Args:
+        encoder_resolution: one encoder count [rad]; 0 for exact positions.
+        encoder_noise_std: noise on the positions before quantization [rad].
+        velocity: "true" (the simulator's q̇) or "differentiated" (a discrete derivative of the
+            measured positions, low-pass filtered at velocity_cutoff_hz).
+        velocity_cutoff_hz: the velocity filter's cutoff [Hz]; 0 for none.
+        command_delay_ticks: k, the ticks between the controller's command and the motors.
+        command_jitter_ticks: J, an extra random delay of 0…J ticks per tick (needs k ≥ 1).
+        seed: the seed of the encoder noise and of the jitter.
+    """
+
+    encoder_resolution: float = 0.0
+    encoder_noise_std: float = 0.0
+    velocity: str = "true"
+    velocity_cutoff_hz: float = 0.0
+    command_delay_ticks: int = 0
+    command_jitter_ticks: int = 0
     seed: int = 0
 
 
@@ -107,11 +146,15 @@ class ObserverConfig:
         gain: K_obs [1/s], the same on every joint.
         compensate: add the observer terms of eqs 23–25 to every task level.
         discretisation: "trapezoidal" (Appendix A) or "momentum_balance".
+        contact_cutoff_hz: low-pass filter [Hz] on the measured J_fᵀ f_f the observer excludes,
+            so F/T noise does not enter r unfiltered even when the force loop reads the sensor
+            unfiltered; 0 for none.
     """
 
     gain: float = 100.0
     compensate: bool = True
     discretisation: str = "trapezoidal"
+    contact_cutoff_hz: float = 0.0
 
 
 @dataclasses.dataclass
@@ -157,6 +200,9 @@ class Scenario:
         robot_variants: how this scenario maps to other robots, by robot name: field paths
             (as for `--set`) with YAML values — frames, pushed bodies, targets, the panel. The
             scenario says it; nothing is guessed. See `for_robot`.
+        robot_errors: how the simulated robot differs from the controller's nominal model
+            (masses, payload, friction, rotor inertia); none by default.
+        sensing: encoders, velocity estimate and command delay; ideal by default.
     """
 
     name: str = ""
@@ -174,6 +220,8 @@ class Scenario:
     tool: ToolConfig = dataclasses.field(default_factory=ToolConfig)
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     robot_variants: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
+    robot_errors: RobotErrorsConfig = dataclasses.field(default_factory=RobotErrorsConfig)
+    sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -278,7 +326,30 @@ def resolved(scenario: Scenario) -> Scenario:
         raise ConfigError("hierarchy.method", s.hierarchy.method, '"ott" or "svd"')
     if not (np.isfinite(s.hierarchy.damping) and s.hierarchy.damping >= 0):
         raise ConfigError("hierarchy.damping", s.hierarchy.damping, "a number >= 0")
+    validate_robot_errors(s.robot_errors, get_robot(s.robot).links, n)
+    _check_sensing(s)
     return s
+
+
+def _check_sensing(s: Scenario) -> None:
+    """The sensing section, the sensor bias and the observer's contact filter."""
+    c = s.sensing
+    if c.velocity not in VELOCITY_SOURCES:
+        raise ConfigError("sensing.velocity", c.velocity, f"one of {VELOCITY_SOURCES}")
+    for key in ("encoder_resolution", "encoder_noise_std", "velocity_cutoff_hz"):
+        value = getattr(c, key)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"sensing.{key}", value, "a number >= 0")
+    for key in ("command_delay_ticks", "command_jitter_ticks"):
+        if getattr(c, key) < 0:
+            raise ConfigError(f"sensing.{key}", getattr(c, key), "a whole number of ticks >= 0")
+    if c.command_jitter_ticks > 0 and c.command_delay_ticks < 1:
+        raise ConfigError(
+            "sensing.command_delay_ticks", c.command_delay_ticks, "at least 1 when jitter is set"
+        )
+    finite_array("sensor.bias", s.sensor.bias, 3)
+    if not (np.isfinite(s.observer.contact_cutoff_hz) and s.observer.contact_cutoff_hz >= 0):
+        raise ConfigError("observer.contact_cutoff_hz", s.observer.contact_cutoff_hz, ">= 0 [Hz]")
 
 
 def _check_axis_conflicts(level: LevelConfig, field: str) -> None:
@@ -305,11 +376,16 @@ __all__ = [
     "ROBOTS",
     "BoxConfig",
     "HierarchyConfig",
+    "JointFrictionConfig",
     "LevelConfig",
+    "LinkErrorConfig",
     "NullSpaceConfig",
     "ObserverConfig",
+    "PayloadConfig",
     "PushConfig",
+    "RobotErrorsConfig",
     "Scenario",
+    "SensingConfig",
     "SensorConfig",
     "TaskConfig",
     "ToolConfig",

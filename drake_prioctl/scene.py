@@ -31,7 +31,13 @@ from pydrake.multibody.tree import (
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.models import add_robot, get_robot
+from drake_prioctl.models import add_robot, get_robot, make_parser, models_dir
+from drake_prioctl.robot_errors import (
+    RobotErrorsConfig,
+    has_robot_errors,
+    per_joint,
+    perturbed_sdf,
+)
 
 
 @dataclasses.dataclass
@@ -156,6 +162,8 @@ def add_tool(plant: MultibodyPlant, flange, tool: ToolConfig) -> None:
     plant.AddJoint(WeldJoint(SENSOR_JOINT, flange, body.body_frame(), RigidTransform()))
     tip = np.array([0.0, 0.0, tool.length])
     plant.AddFrame(FixedOffsetFrame(TOOL_TIP_FRAME, body.body_frame(), RigidTransform(tip)))
+    if not plant.geometry_source_is_registered():  # the controller's model: no geometry
+        return
     shaft_length = tool.length - tool.tip_radius
     shaft_pose = RigidTransform([0.0, 0.0, 0.5 * shaft_length])
     plant.RegisterVisualGeometry(
@@ -188,6 +196,69 @@ def _exclude_robot_tool_collisions(plant: MultibodyPlant, scene_graph: SceneGrap
     )
 
 
+PAYLOAD_BODY = "payload"
+
+
+def add_true_robot(
+    plant: MultibodyPlant, robot: str, errors: RobotErrorsConfig
+) -> ModelInstanceIndex:
+    """The robot `robot` from its nominal SDF with `errors` applied (see robot_errors.py).
+
+    Joint damping (viscous friction) and rotor inertia are set as the joints' and actuators'
+    defaults; the Coulomb part is the `JointFriction` system's. `plant` must not be finalized.
+    """
+    model = get_robot(robot)
+    if errors.links:
+        text = (models_dir() / f"{model.name}.sdf").read_text()
+        (instance,) = make_parser(plant).AddModelsFromString(
+            perturbed_sdf(text, errors.links), "sdf"
+        )
+        plant.WeldFrames(
+            plant.world_frame(), plant.GetFrameByName(model.base_link, instance), RigidTransform()
+        )
+    else:
+        instance = add_robot(plant, robot)
+    n = len(model.joints)
+    viscous = per_joint("robot_errors.friction.viscous", errors.friction.viscous, n, 0.0)
+    rotor = per_joint("robot_errors.rotor_inertia_scale", errors.rotor_inertia_scale, n, 1.0, 1e-9)
+    for i, name in enumerate(model.joints):
+        joint = plant.GetJointByName(name, instance)
+        joint.set_default_damping(joint.default_damping() + viscous[i])
+    for index in plant.GetJointActuatorIndices(instance):
+        actuator = plant.get_joint_actuator(index)
+        i = model.joints.index(actuator.joint().name())
+        actuator.set_default_rotor_inertia(actuator.default_rotor_inertia() * rotor[i])
+    payload = errors.payload
+    if payload.mass > 0:
+        com = np.asarray(payload.com, dtype=float)
+        inertia = UnitInertia.SolidSphere(payload.radius).ShiftFromCenterOfMass(-com)
+        body = plant.AddRigidBody(
+            PAYLOAD_BODY, instance, SpatialInertia(payload.mass, com, inertia)
+        )
+        plant.WeldFrames(
+            plant.GetFrameByName(model.flange_frame, instance), body.body_frame(), RigidTransform()
+        )
+    return instance
+
+
+def make_model_plant(
+    *, robot: str, time_step: float = 1e-3, tool: ToolConfig | None = None
+) -> MultibodyPlant:
+    """The controller's model: a standalone finalized plant of the nominal robot (and tool).
+
+    It lives outside any diagram, is never stepped and has no geometry: the controller's systems
+    only evaluate its kinematics and dynamics in their own contexts. It is built from the nominal
+    SDF, so nothing of the simulated robot's `robot_errors` is in it.
+    """
+    plant = MultibodyPlant(time_step)
+    instance = add_robot(plant, robot)
+    if tool is not None and tool.enabled:
+        validate_tool(tool)
+        add_tool(plant, plant.GetFrameByName(get_robot(robot).flange_frame, instance), tool)
+    plant.Finalize()
+    return plant
+
+
 def add_scene(
     builder: DiagramBuilder,
     *,
@@ -195,12 +266,14 @@ def add_scene(
     time_step: float = 1e-3,
     environment: list[BoxConfig] | None = None,
     tool: ToolConfig | None = None,
+    robot_errors: RobotErrorsConfig | None = None,
 ) -> tuple[MultibodyPlant, SceneGraph, ModelInstanceIndex]:
     """A finalized plant (SAP, `hydroelastic_with_fallback`) holding the robot welded to the world
     at the origin, an optional tool on its flange and the environment boxes.
 
     Every environment body and the tool are welded, so the plant's positions and velocities are
-    the robot's.
+    the robot's. With `robot_errors`, the robot is the nominal one with those errors (the
+    simulated "real" robot; see `add_true_robot`).
     """
     if not (np.isfinite(time_step) and 0 < time_step <= 0.01):
         raise ConfigError("time_step", time_step, "a period in (0, 0.01] s")
@@ -212,7 +285,10 @@ def add_scene(
         ),
         builder,
     )
-    instance = add_robot(plant, robot)
+    if has_robot_errors(robot_errors):
+        instance = add_true_robot(plant, robot, robot_errors)
+    else:
+        instance = add_robot(plant, robot)
     if tool is not None and tool.enabled:
         validate_tool(tool)
         add_tool(plant, plant.GetFrameByName(get_robot(robot).flange_frame, instance), tool)

@@ -55,6 +55,7 @@ class ForceTorqueSensor(LeafSystem):
         noise_std: standard deviation of the force noise [N] (torque noise: 0.01 m × that).
         cutoff_hz: low-pass cutoff [Hz]; 0 for none.
         seed: noise seed.
+        bias: a constant force offset in the sensor (tool) frame [N], 3 values.
     """
 
     def __init__(
@@ -67,6 +68,7 @@ class ForceTorqueSensor(LeafSystem):
         noise_std: float = 0.0,
         cutoff_hz: float = 0.0,
         seed: int = 0,
+        bias=(0.0, 0.0, 0.0),
     ):
         super().__init__()
         if not (np.isfinite(noise_std) and noise_std >= 0):
@@ -86,6 +88,7 @@ class ForceTorqueSensor(LeafSystem):
         self._h = float(time_step)
         self._noise = float(noise_std)
         self._seed = int(seed)
+        self._bias = np.asarray(bias, dtype=float).reshape(3)
         self._alpha = 1.0 - np.exp(-2.0 * np.pi * cutoff_hz * self._h) if cutoff_hz > 0 else 0.0
         n = plant.num_velocities()
         self._state_input = self.DeclareVectorInputPort("state", plant.num_positions() + n)
@@ -126,7 +129,7 @@ class ForceTorqueSensor(LeafSystem):
         )
 
     def raw_wrench(self, context: Context) -> np.ndarray:
-        """f_f at the tip centre in world, [τ (3), f (3)], before noise and filter."""
+        """f_f at the tip centre in world, [τ (3), f (3)], biased, before noise and filter."""
         plant, ctx = self._plant, self._ctx
         plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
         F = self._reaction_input.Eval(context)[self._joint_index]
@@ -134,7 +137,7 @@ class ForceTorqueSensor(LeafSystem):
         R_WT = X_WT.rotation().matrix()
         p_W_com = R_WT @ self._com_T  # flange origin = tool origin → COM, in world
         p_W_tip = self._tip.CalcPoseInWorld(ctx).translation() - X_WT.translation()
-        f = R_WT @ F.translational() + self._mg
+        f = R_WT @ (F.translational() + self._bias) + self._mg
         tau_flange = R_WT @ F.rotational() + _cross(p_W_com, self._mg)
         tau_tip = tau_flange - _cross(p_W_tip, f)
         return np.concatenate([tau_tip, f])
