@@ -78,6 +78,8 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
                         ki=cfg.ki,
                         integral_limit=cfg.integral_limit,
                         contact_threshold=cfg.contact_threshold,
+                        kd_contact=cfg.kd_contact,
+                        integral_band=cfg.integral_band,
                         **common,
                     )
                 )

@@ -10,6 +10,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from drake_prioctl.builder import BuiltScenario, build_scenario
+from drake_prioctl.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.errors import ConfigError, PrioctlError
 from drake_prioctl.scenarios import Scenario, resolved
 
@@ -57,10 +58,19 @@ class _Recorder:
         self.plant = built.plant
         self.levels = [sys[k] for k in sorted(sys) if k.startswith("level_")]
         self.audit_every = audit_every
-        self.rows = {"t": [], "q": [], "v": [], "r": [], "tau_true": [], "tau": []}
+        self.rows = {
+            "t": [],
+            "q": [],
+            "v": [],
+            "r": [],
+            "tau_true": [],
+            "tau": [],
+            "tau_applied": [],
+        }
         self.sensor = sys.get("ft_sensor")
         if self.sensor is not None:
             self.rows["force"] = []
+            self.rows["contact"] = []
         self.errors = [[] for _ in self.levels]
         self.tick_s: list[float] = []
         self.eq13 = 0.0
@@ -82,9 +92,12 @@ class _Recorder:
         self._residual = port(sys["observer"])
         self._truth = port(sys["pushes"], "external_generalized_force")
         self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
+        if self.sensor is not None:
+            self._contact = port(self.sensor, "contact_generalized_force_measured")
         self._errors = [port(level, "task_error") for level in self.levels]
         self._snapshot = port(sys["hierarchy"], "hierarchy")
         self._plant_ctx = self.plant.GetMyContextFromRoot(root_context)
+        self._applied = (self.plant.get_net_actuation_output_port(), self._plant_ctx)
         self._push_source = sys["pushes"]
         self._zeros = np.zeros(self.plant.num_velocities())
 
@@ -111,8 +124,10 @@ class _Recorder:
         rows["r"].append(np.copy(r))
         rows["tau_true"].append(np.copy(tau_true))
         rows["tau"].append(np.copy(tau))
+        rows["tau_applied"].append(np.copy(self._applied[0].Eval(self._applied[1])))
         if self._force is not None:
             rows["force"].append(np.copy(self._force[0].Eval(self._force[1])))
+            rows["contact"].append(np.copy(self._contact[0].Eval(self._contact[1])))
         for k, (error_port, ctx) in enumerate(self._errors):
             self.errors[k].append(np.copy(error_port.Eval(ctx)))
         if self.progress is not None and self.count % 100 == 0:
@@ -182,6 +197,13 @@ def _task_metrics(
                 last = float(t[outside].max()) if outside.any() else first
                 settle = last - first
         out["force_settling_time_s"] = settle  # to within 0.1 N, before the first push
+        # The first impact: the largest |f_f| from first contact to the first push.
+        peak = None
+        if first is not None:
+            window = (t >= first) & (t < first_push)
+            peak = float(measured[window].max()) if window.any() else None
+        out["first_contact_peak"] = peak
+        out["first_contact_overshoot"] = float((peak - f_d) / f_d) if peak and f_d else None
         out["rms_error_during_pushes"] = (
             float(np.sqrt(np.mean(norm[during] ** 2))) if during.any() else 0.0
         )
@@ -246,6 +268,19 @@ def compute_metrics(
         "rms_error": float(np.sqrt(np.mean(est**2))),
         "peak_true": float(np.linalg.norm(log["tau_true"], axis=1).max()),
     }
+    if t.size:
+        contact = log.get("contact", np.zeros_like(log["v"]))
+        d = model_disturbance(
+            built.systems["model_plant"],
+            log["q"],
+            log["v"],
+            log["tau_applied"],
+            contact,
+            s.time_step,
+        )
+        metrics["observer_estimate"].update(
+            split_residual_error(log["r"], log["tau_true"], d, s.observer.gain, s.time_step)
+        )
     q_d = np.asarray(s.nullspace.q_desired)
     dq = np.abs(log["q"] - q_d).max(axis=1)
     per_push = []

@@ -47,6 +47,8 @@ class TaskConfig:
         ki: force only: K_fi [m/s^2/(N s)].
         integral_limit: force only: bound on |K_fi ∫f̃| [m/s^2] (anti-windup).
         contact_threshold: force only: |f_f| above which the tool is in contact [N].
+        kd_contact: force only: K_fd in contact [1/s]; empty: kd (see ForceTask).
+        integral_band: force only: the integral runs only while |f̃| ≤ this [N]; 0: always.
 
     A force task (eq 23) presses the tool tip: frame "tool_tip", `target` = f_d, the force the
     tool exerts on the environment in world [N] (pressing down is f_z < 0); it needs `tool`.
@@ -63,6 +65,8 @@ class TaskConfig:
     ki: list[float] = dataclasses.field(default_factory=lambda: [1.0])
     integral_limit: float = 2.0
     contact_threshold: float = 0.2
+    kd_contact: list[float] = dataclasses.field(default_factory=list)
+    integral_band: float = 0.0
 
 
 @dataclasses.dataclass

@@ -289,9 +289,14 @@ class ForceTask:
         target: f_d in world [N] (3 values; only `axes` are used).
         kp: K_fp per axis [m/s^2/N].
         ki: K_fi per axis [m/s^2/(N s)].
-        kd: K_fd per axis [1/s].
+        kd: K_fd per axis [1/s], during the approach.
         integral_limit: bound on |K_fi ∫f̃| per axis [m/s^2].
         contact_threshold: |f_f| above which the tool is in contact [N].
+        kd_contact: K_fd per axis in contact [1/s]; None or empty: `kd`. A contact-transition
+            gain schedule: a light damping sets the approach speed |K_fp f_d| / K_fd, a heavier
+            one damps the force loop once the tool touches (README: a clean first contact).
+        integral_band: integrate only while |f̃| is within this band [N] (conditional
+            integration: the integral does not wind up while the force first rises); 0: always.
         field: where the task came from, used to name the bad field in errors (default `name`).
     """
 
@@ -312,6 +317,8 @@ class ForceTask:
         kd=30.0,
         integral_limit: float = 2.0,
         contact_threshold: float = 0.2,
+        kd_contact=None,
+        integral_band: float = 0.0,
         field: str | None = None,
     ):
         f = field or name
@@ -332,6 +339,13 @@ class ForceTask:
         if self.ki.shape != (self.dim,) or not np.all(np.isfinite(self.ki)) or np.any(self.ki < 0):
             raise ConfigError(f"{f}.ki", ki, f"a number >= 0 or {self.dim} of them")
         self.kd = _positive_gains(f"{f}.kd", kd, self.dim)
+        empty = kd_contact is None or np.size(kd_contact) == 0
+        self.kd_contact = (
+            self.kd if empty else _positive_gains(f"{f}.kd_contact", kd_contact, self.dim)
+        )
+        if not (np.isfinite(integral_band) and integral_band >= 0):
+            raise ConfigError(f"{f}.integral_band", integral_band, "a force >= 0 [N] (0: off)")
+        self.integral_band = float(integral_band)
         if not (np.isfinite(integral_limit) and integral_limit >= 0):
             raise ConfigError(f"{f}.integral_limit", integral_limit, "a number >= 0 [m/s^2]")
         if not (np.isfinite(contact_threshold) and contact_threshold > 0):
@@ -365,9 +379,13 @@ class ForceTask:
         """∫f̃ after one step of h, with the anti-windup rules above."""
         if not self.in_contact(force_W):
             return integral
-        new = integral + h * self.force_error(force_W)
+        error = self.force_error(force_W)
+        if self.integral_band > 0 and np.linalg.norm(error) > self.integral_band:
+            return integral
+        new = integral + h * error
         return np.minimum(np.maximum(new, -self._bound), self._bound)
 
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray, force_W, integral) -> np.ndarray:
-        """ẍ_cf of eq 23 without the observer term, (k,)."""
-        return self.kp * self.force_error(force_W) + self.ki * integral - self.kd * xdot_bar
+        """ẍ_cf of eq 23 without the observer term, (k,); K_fd is `kd_contact` in contact."""
+        kd = self.kd_contact if self.in_contact(force_W) else self.kd
+        return self.kp * self.force_error(force_W) + self.ki * integral - kd * xdot_bar

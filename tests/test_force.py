@@ -280,3 +280,14 @@ def test_sensor_noise_and_filter():
     assert 0.03 < raw[:, 2].std() < 0.05
     filtered = reading(0.04, 10.0)
     assert filtered[:, 2].std() < 0.5 * raw[:, 2].std()
+
+
+def test_case1_first_contact_is_clean(case1_runs):
+    """Shipped Case I touches the panel without a large overshoot: the first-contact peak is at
+    most 1.2 |f_d|, with the observer and without (issue 8)."""
+    for metrics in (case1_runs[0], case1_runs[2]):
+        force = _task(metrics, "tip_force_z")
+        assert force["first_contact_overshoot"] <= 0.2
+        assert force["first_contact_peak"] == pytest.approx(
+            force["force_desired"] * (1 + force["first_contact_overshoot"])
+        )
