@@ -32,6 +32,7 @@ from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
 from drake_prioctl.systems.sensing import JitteredDelay, JointSensing, low_pass_filter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
+from drake_prioctl.systems.tare import ResidualTare
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
 
@@ -254,6 +255,15 @@ def add_controller(
     elif force_levels:
         raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
     connect_actuation(builder, sim_plant, s, systems, total.get_output_port())
+    if s.observer.tare_duration > 0:
+        tare = builder.AddNamedSystem(
+            "residual_tare",
+            ResidualTare(
+                num_velocities=n, duration=s.observer.tare_duration, time_step=s.time_step
+            ),
+        )
+        builder.Connect(observer.get_output_port(), tare.get_input_port())
+        systems["residual_tare"] = tare
     return systems
 
 

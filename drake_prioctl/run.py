@@ -12,6 +12,7 @@ from pydrake.systems.framework import EventStatus
 from drake_prioctl.builder import BuiltScenario, build_scenario
 from drake_prioctl.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.errors import ConfigError, PrioctlError
+from drake_prioctl.robot_errors import per_joint
 from drake_prioctl.scenarios import Scenario, resolved
 
 
@@ -71,6 +72,8 @@ class _Recorder:
         if self.sensor is not None:
             self.rows["force"] = []
             self.rows["contact"] = []
+        if "residual_tare" in sys:
+            self.rows["r_tared"] = []
         self.errors = [[] for _ in self.levels]
         self.tick_s: list[float] = []
         self.eq13 = 0.0
@@ -98,6 +101,7 @@ class _Recorder:
         self._snapshot = port(sys["hierarchy"], "hierarchy")
         self._plant_ctx = self.plant.GetMyContextFromRoot(root_context)
         self._applied = (self.plant.get_net_actuation_output_port(), self._plant_ctx)
+        self._tared = port(sys["residual_tare"]) if "residual_tare" in sys else None
         self._push_source = sys["pushes"]
         self._zeros = np.zeros(self.plant.num_velocities())
 
@@ -128,6 +132,8 @@ class _Recorder:
         if self._force is not None:
             rows["force"].append(np.copy(self._force[0].Eval(self._force[1])))
             rows["contact"].append(np.copy(self._contact[0].Eval(self._contact[1])))
+        if self._tared is not None:
+            rows["r_tared"].append(np.copy(self._tared[0].Eval(self._tared[1])))
         for k, (error_port, ctx) in enumerate(self._errors):
             self.errors[k].append(np.copy(error_port.Eval(ctx)))
         if self.progress is not None and self.count % 100 == 0:
@@ -223,6 +229,17 @@ def push_intervals(built: BuiltScenario) -> list[dict]:
     return [{"label": chr(ord("A") + i), "start": a, "end": b} for i, (a, b) in enumerate(merged)]
 
 
+def stick_band(s: Scenario) -> float:
+    """max_i τ_s,i / K_i [rad]: how far from q_d the joint friction can hold a joint at rest
+    against the null-space stiffness (0 without friction)."""
+    f = s.robot_errors.friction
+    n = len(s.q_initial)
+    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
+    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    stiffness = per_joint("nullspace.stiffness", s.nullspace.stiffness, n, 1.0, 1e-12)
+    return float(np.max(np.maximum(static, coulomb) / stiffness))
+
+
 def compute_metrics(
     built: BuiltScenario,
     log: dict[str, np.ndarray],
@@ -281,6 +298,13 @@ def compute_metrics(
         metrics["observer_estimate"].update(
             split_residual_error(log["r"], log["tau_true"], d, s.observer.gain, s.time_step)
         )
+    if "r_tared" in log:  # the tared estimate against the pushes, after the tare window
+        after = t >= s.observer.tare_duration
+        tared = np.linalg.norm(log["r_tared"] - log["tau_true"], axis=1)[after]
+        metrics["observer_estimate"]["peak_error_vs_pushes_tared"] = float(tared.max())
+        metrics["observer_estimate"]["rms_error_vs_pushes_tared"] = float(
+            np.sqrt(np.mean(tared**2))
+        )
     q_d = np.asarray(s.nullspace.q_desired)
     dq = np.abs(log["q"] - q_d).max(axis=1)
     per_push = []
@@ -305,6 +329,7 @@ def compute_metrics(
         "peak_joint_deflection": float(dq.max()),
         "final_joint_error": float(dq[-1]),
         "per_push": per_push,
+        "stick_band": stick_band(s),
     }
     metrics["priority_audit"] = {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
     return metrics

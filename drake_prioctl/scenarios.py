@@ -153,12 +153,17 @@ class ObserverConfig:
         contact_cutoff_hz: low-pass filter [Hz] on the measured J_fᵀ f_f the observer excludes,
             so F/T noise does not enter r unfiltered even when the force loop reads the sensor
             unfiltered; 0 for none.
+        tare_duration: average r over the second half of the first tare_duration seconds (the
+            robot at rest) and
+            report r minus that offset as the contact estimate ("residual_tare"); the controller
+            still compensates the raw r. 0: no tare.
     """
 
     gain: float = 100.0
     compensate: bool = True
     discretisation: str = "trapezoidal"
     contact_cutoff_hz: float = 0.0
+    tare_duration: float = 0.0
 
 
 @dataclasses.dataclass
@@ -352,6 +357,10 @@ def _check_sensing(s: Scenario) -> None:
             "sensing.command_delay_ticks", c.command_delay_ticks, "at least 1 when jitter is set"
         )
     finite_array("sensor.bias", s.sensor.bias, 3)
+    if not (np.isfinite(s.observer.tare_duration) and 0 <= s.observer.tare_duration < s.duration):
+        raise ConfigError(
+            "observer.tare_duration", s.observer.tare_duration, f"a time in [0, {s.duration}) s"
+        )
     if not (np.isfinite(s.observer.contact_cutoff_hz) and s.observer.contact_cutoff_hz >= 0):
         raise ConfigError("observer.contact_cutoff_hz", s.observer.contact_cutoff_hz, ">= 0 [Hz]")
 

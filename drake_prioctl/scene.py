@@ -23,6 +23,7 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import (
     FixedOffsetFrame,
+    JointActuatorIndex,
     ModelInstanceIndex,
     SpatialInertia,
     UnitInertia,
@@ -224,8 +225,11 @@ def add_true_robot(
     for i, name in enumerate(model.joints):
         joint = plant.GetJointByName(name, instance)
         joint.set_default_damping(joint.default_damping() + viscous[i])
-    for index in plant.GetJointActuatorIndices(instance):
-        actuator = plant.get_joint_actuator(index)
+    # (GetJointActuatorIndices is empty before Finalize: walk the indices.)
+    for index in range(plant.num_actuators()):
+        actuator = plant.get_joint_actuator(JointActuatorIndex(index))
+        if actuator.model_instance() != instance:
+            continue
         i = model.joints.index(actuator.joint().name())
         actuator.set_default_rotor_inertia(actuator.default_rotor_inertia() * rotor[i])
     payload = errors.payload
