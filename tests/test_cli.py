@@ -59,7 +59,9 @@ def test_diagram_command(tmp_path):
         assert f"name={name}" in dot
 
 
-@pytest.mark.parametrize("name", ["case1", "case2", "case3"])
+@pytest.mark.parametrize(
+    "name", ["case1", "case2", "case3", "case1_real", "case2_real", "case3_real"]
+)
 def test_committed_diagram_matches_code(tmp_path, name):
     """diagrams/<case>.dot is what the code generates (regenerate with `make diagrams`)."""
     assert main(["diagram", name, "--out", str(tmp_path)]) == 0

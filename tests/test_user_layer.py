@@ -171,7 +171,14 @@ def test_list_shows_every_case(capsys):
     """`list` gives one line per shipped scenario."""
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [line.split()[0] for line in lines] == ["case1", "case2", "case3"]
+    assert [line.split()[0] for line in lines] == [
+        "case1",
+        "case1_real",
+        "case2",
+        "case2_real",
+        "case3",
+        "case3_real",
+    ]
 
 
 def test_progress_is_quiet_off_a_terminal():
