@@ -121,8 +121,10 @@ def add_controller(
     `connect_actuation`.
 
     Systems are added by name: "dynamics", "hierarchy", "level_1" … "level_{l-1}", "nullspace",
-    "gravity_coriolis", "observer", "torque_sum", "command_sent", and the sensing systems.
-    Returns the systems by name, with the model under "model_plant".
+    "gravity_coriolis", "observer", "torque_sum", and as the scenario asks "ft_sensor",
+    "joint_sensing", "command_delay", "command_sent", "observer_actuation_hold",
+    "observer_contact_hold", "contact_filter", "residual_tare". Returns the systems by name, with
+    the model under "model_plant".
     """
     s = resolved(scenario)
     if model_plant is None:

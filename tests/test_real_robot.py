@@ -264,6 +264,25 @@ def test_residual_tare_removes_the_offset_at_rest():
     np.testing.assert_allclose(tare.get_output_port(0).Eval(context), [0.5, 0.0], atol=1e-12)
 
 
+def test_observer_contact_filter():
+    """observer.contact_cutoff_hz low-passes the J_fᵀ f_f the observer excludes, and only that
+    term: with an unfiltered noisy F/T sensor (σ = 0.1 N) the panel's force stays excluded —
+    r at rest in contact is no larger than without the filter — and the filter is wired only
+    when asked. (Measured: r's noise barely changes, 0.0134 → 0.0131 N m, since r is already a
+    1/K_obs low-pass of that term; the sensor's own cutoff_hz is what quiets the force loop.)"""
+    size = []
+    for cutoff in (0.0, 30.0):
+        s = load_scenario("case1")
+        s.sensor.noise_std = 0.1
+        s.levels[0].tasks[0].contact_threshold = 0.5  # above the noise
+        s.observer.contact_cutoff_hz = cutoff
+        _, log = simulate(s, duration=1.7, figures=False, replay=False)
+        assert ("contact_filter" in build_scenario(s).systems) == (cutoff > 0)
+        at_rest = log["t"] > 1.4  # in contact (first contact ≈ 1 s), before the pushes
+        size.append(float(np.abs(log["r"][at_rest]).max()))
+    assert size[1] <= 1.1 * size[0] and size[1] < 0.2
+
+
 def test_realistic_runs_repeat_bit_for_bit():
     """case1_real — noise, quantization, friction and delay — gives the same log twice with the
     same seeds, and a different one with another sensing seed."""

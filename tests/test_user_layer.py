@@ -125,7 +125,10 @@ def test_set_overrides_any_field():
 @pytest.mark.parametrize(
     ("assignment", "expected"),
     [
-        ("observer.gian=50", "one of ['compensate', 'discretisation', 'gain']"),
+        (
+            "observer.gian=50",
+            "one of ['compensate', 'contact_cutoff_hz', 'discretisation', 'gain', 'tare_duration']",
+        ),
         ("pushes[7].force=[0,1,0]", "index below 4"),
         ("observer.gain=fast", "type"),
         ("observer.gain", "PATH=VALUE"),
