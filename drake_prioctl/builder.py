@@ -8,8 +8,12 @@ import dataclasses
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import (
+    Adder,
+    DiscreteTimeDelay,
+    ZeroOrderHold,
+)
 
 from drake_prioctl.baselines.common import refuse_force_tasks
 from drake_prioctl.baselines.impedance import CartesianImpedanceController
@@ -18,8 +22,9 @@ from drake_prioctl.baselines.monitor import TaskErrorMonitor
 from drake_prioctl.baselines.operational_space import OperationalSpaceController
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.models import get_robot
+from drake_prioctl.robot_errors import per_joint
 from drake_prioctl.scenarios import Scenario, finite_array, resolved
-from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, add_scene
+from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, add_scene, make_model_plant
 from drake_prioctl.systems.controller import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
@@ -27,10 +32,13 @@ from drake_prioctl.systems.controller import (
     TaskHierarchy,
     TaskLevelController,
 )
+from drake_prioctl.systems.friction import JointFriction
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
 from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
+from drake_prioctl.systems.sensing import JitteredDelay, JointSensing, low_pass_filter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
+from drake_prioctl.systems.tare import ResidualTare
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
 
@@ -95,6 +103,8 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
                         ki=cfg.ki,
                         integral_limit=cfg.integral_limit,
                         contact_threshold=cfg.contact_threshold,
+                        kd_contact=cfg.kd_contact,
+                        integral_band=cfg.integral_band,
                         **common,
                     )
                 )
@@ -120,16 +130,32 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
 
 
 def add_controller(
-    builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    scenario: Scenario,
+    *,
+    model_plant: MultibodyPlant | None = None,
 ) -> dict[str, object]:
     """Wire the whole controller–observer of `scenario` to `plant` (finalized, in `builder`).
 
+    `plant` is the simulated robot; the controller computes with `model_plant`, a standalone
+    plant of the nominal robot (by default `make_model_plant` of the scenario's robot and tool),
+    never with `plant`: the simulated robot's `robot_errors` stay unknown to it. It reads the
+    robot through the scenario's `sensing` (see `add_sensing`) and drives it through
+    `connect_actuation`.
+
     Systems are added by name: "dynamics", "hierarchy", "level_1" … "level_{l-1}", "nullspace",
-    "gravity_coriolis", "observer", "torque_sum"; the sum drives the plant's actuation input and
-    the observer reads the plant's net actuation. Returns the systems by name. This is always
-    the prioritized controller; `add_selected_controller` follows `scenario.controller`.
+    "gravity_coriolis", "observer", "torque_sum", "limiter" (with `limits.enabled`),
+    "supervisor" and "base_sum" (with `safety.enabled`), "singularity", and as the scenario asks
+    "ft_sensor", "joint_sensing", "command_delay", "command_sent", "observer_actuation_hold",
+    "observer_contact_hold", "contact_filter", "residual_tare". Returns the systems by name, with
+    the model under "model_plant". This is always the prioritized controller;
+    `add_selected_controller` follows `scenario.controller`.
     """
     s = resolved(scenario)
+    if model_plant is None:
+        model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    sim_plant, plant = plant, model_plant  # below, `plant` is the controller's model
     check_joint_limits(plant, s)
     levels = make_tasks(plant, s)
     # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level or a
@@ -150,7 +176,7 @@ def add_controller(
             f"at q_initial = {q}: {e} (scenario fields hierarchy.damping, hierarchy.singular_start)"
         ) from e
     n = plant.num_velocities()
-    systems: dict[str, object] = {}
+    systems: dict[str, object] = {"model_plant": model_plant}
     effort = effort_limits(plant, s)
     # Each torque term (the levels, the null space) gets an equal share of what gravity and
     # Coriolis leave of the limits: their sum, the demand, stays within the limits.
@@ -219,41 +245,59 @@ def add_controller(
         builder.Connect(hierarchy.GetOutputPort("hierarchy"), reader.GetInputPort("hierarchy"))
     for reader in (hierarchy, observer, compensation):
         builder.Connect(dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics"))
-    builder.Connect(plant.get_state_output_port(), dynamics.GetInputPort("state_estimated"))
+    state = add_sensing(builder, sim_plant, s, systems)  # what the controller measures
+    builder.Connect(state, dynamics.GetInputPort("state_estimated"))
     force_levels = [systems[f"level_{i + 1}"] for i, t in enumerate(levels) if _has_force(t)]
-    if plant.HasJointNamed(SENSOR_JOINT):
+    if sim_plant.HasJointNamed(SENSOR_JOINT):
+        # The sensor is hardware: it reads the simulated robot's reaction forces.
         sensor = builder.AddNamedSystem(
             "ft_sensor",
             ForceTorqueSensor(
-                plant=plant,
+                plant=sim_plant,
                 joint=SENSOR_JOINT,
                 tip_frame=TOOL_TIP_FRAME,
                 time_step=s.time_step,
                 noise_std=s.sensor.noise_std,
                 cutoff_hz=s.sensor.cutoff_hz,
                 seed=s.sensor.seed,
+                bias=s.sensor.bias,
             ),
         )
         systems["ft_sensor"] = sensor
-        builder.Connect(plant.get_state_output_port(), sensor.GetInputPort("state"))
+        builder.Connect(sim_plant.get_state_output_port(), sensor.GetInputPort("state"))
         builder.Connect(
-            plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces")
+            sim_plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces")
         )
         # The intentional contact is measured and excluded from the residual (eq 21).
-        builder.Connect(
+        contact = observer_sample(
+            builder,
+            s,
+            systems,
+            "observer_contact_hold",
             sensor.GetOutputPort("contact_generalized_force_measured"),
-            observer.GetInputPort("contact_generalized_force_measured"),
         )
+        if s.observer.contact_cutoff_hz > 0:
+            contact_filter = builder.AddNamedSystem(
+                "contact_filter",
+                low_pass_filter(
+                    size=n,
+                    cutoff_hz=s.observer.contact_cutoff_hz,
+                    time_step=s.time_step,
+                    field="observer.contact_cutoff_hz",
+                ),
+            )
+            builder.Connect(contact, contact_filter.get_input_port())
+            contact = contact_filter.get_output_port()
+            systems["contact_filter"] = contact_filter
+        builder.Connect(contact, observer.GetInputPort("contact_generalized_force_measured"))
         for level in force_levels:
             builder.Connect(
                 sensor.GetOutputPort("force_measured"), level.GetInputPort("force_measured")
             )
     elif force_levels:
         raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
-    builder.Connect(
-        plant.get_net_actuation_output_port(), observer.GetInputPort("actuation_measured")
-    )
-    add_limiter(builder, plant, s, systems, len(levels))
+    command = add_limiter(builder, sim_plant, s, systems, len(levels), state)
+    connect_actuation(builder, sim_plant, s, systems, command)
     if s.hierarchy.singular_start > 0:
         monitor = builder.AddNamedSystem(
             "singularity",
@@ -265,6 +309,15 @@ def add_controller(
         )
         systems["singularity"] = monitor
         builder.Connect(hierarchy.GetOutputPort("hierarchy"), monitor.GetInputPort("hierarchy"))
+    if s.observer.tare_duration > 0:
+        tare = builder.AddNamedSystem(
+            "residual_tare",
+            ResidualTare(
+                num_velocities=n, duration=s.observer.tare_duration, time_step=s.time_step
+            ),
+        )
+        builder.Connect(observer.get_output_port(), tare.get_input_port())
+        systems["residual_tare"] = tare
     return systems
 
 
@@ -306,25 +359,30 @@ def make_baseline(plant: MultibodyPlant, scenario: Scenario, levels):
 def add_baseline(
     builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario
 ) -> dict[str, object]:
-    """Wire the baseline `scenario.controller` to `plant`: "controller" reads the plant state and
-    drives its actuation with its one `generalized_force_commanded` port. One TaskErrorMonitor
-    per level, "task_error_i" in the diagram, is returned as "level_i" so runs log and measure
-    every controller alike. No observer: the baselines do not estimate the pushes.
+    """Wire the baseline `scenario.controller` to `plant` (the simulated robot): "controller"
+    computes with the nominal model (like the prioritized controller, it never reads the
+    simulated robot's `robot_errors`), reads the scenario's `sensing` and drives the motors
+    through `connect_actuation` with its one `generalized_force_commanded` port. One
+    TaskErrorMonitor per level, "task_error_i" in the diagram, is returned as "level_i" so runs
+    log and measure every controller alike. No observer: the baselines do not estimate the
+    pushes; no torque limiter (the plant still clamps at the effort limits).
     """
     s = resolved(scenario)
-    levels = make_tasks(plant, s)
+    model = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    levels = make_tasks(model, s)
     refuse_force_tasks(s.controller, levels)
-    controller = builder.AddNamedSystem("controller", make_baseline(plant, s, levels))
-    systems: dict[str, object] = {"controller": controller}
+    controller = builder.AddNamedSystem("controller", make_baseline(model, s, levels))
+    systems: dict[str, object] = {"controller": controller, "model_plant": model}
+    state = add_sensing(builder, plant, s, systems)
     for i, tasks in enumerate(levels):
         monitor = builder.AddNamedSystem(
-            f"task_error_{i + 1}", TaskErrorMonitor(plant=plant, tasks=tasks)
+            f"task_error_{i + 1}", TaskErrorMonitor(plant=model, tasks=tasks)
         )
-        builder.Connect(plant.get_state_output_port(), monitor.GetInputPort("state_estimated"))
+        builder.Connect(state, monitor.GetInputPort("state_estimated"))
         systems[f"level_{i + 1}"] = monitor
-    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state_estimated"))
-    builder.Connect(
-        controller.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
+    builder.Connect(state, controller.GetInputPort("state_estimated"))
+    connect_actuation(
+        builder, plant, s, systems, controller.GetOutputPort("generalized_force_commanded")
     )
     return systems
 
@@ -350,11 +408,11 @@ def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
     return np.broadcast_to(effort, (n,)).copy()
 
 
-def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
+def add_supervisor(builder, state: OutputPort, s: Scenario, systems: dict, effort, limiter):
     """The §5.4 SafetySupervisor ("supervisor"): it weights the limiter's task terms and adds
     its fallback impedance to the never-shed base ("base_sum" = compensation + fallback), whose
     output port is returned."""
-    n = plant.num_velocities()
+    n = len(effort)
     sup = s.safety
     supervisor = builder.AddNamedSystem(
         "supervisor",
@@ -371,7 +429,7 @@ def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
         ),
     )
     systems["supervisor"] = supervisor
-    builder.Connect(plant.get_state_output_port(), supervisor.GetInputPort("state_estimated"))
+    builder.Connect(state, supervisor.GetInputPort("state_estimated"))
     builder.Connect(
         systems["observer"].get_output_port(),
         supervisor.GetInputPort("external_generalized_force_estimated"),
@@ -391,18 +449,24 @@ def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
 
 
 def add_limiter(
-    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, num_levels: int
-) -> None:
-    """The torque limiter ("limiter") between the controller's terms and the plant's actuation.
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    s: Scenario,
+    systems: dict,
+    num_levels: int,
+    state: OutputPort,
+) -> OutputPort:
+    """The torque limiter ("limiter") between the controller's terms and the motors; returns
+    the command port that `connect_actuation` sends to the plant (`plant`, the simulated robot).
 
-    Its base is the gravity–Coriolis compensation, its shed-able terms the levels and then the
-    null space; the plant applies its output, and the observer reads the plant's net actuation,
-    i.e. the limited torque. With `limits.enabled: false` the plain sum drives the plant.
+    Its base is the gravity–Coriolis compensation (plus the §5.4 fallback of `add_supervisor`,
+    which reads the measured `state`), its shed-able terms the levels and then the null space.
+    Its rate limit refers to the torque the plant applied over the last step, the plant's net
+    actuation. With `limits.enabled: false` the plain sum is the command.
     """
     total = systems["torque_sum"]
     if not s.limits.enabled:
-        builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
-        return
+        return total.get_output_port()
     n = plant.num_velocities()
     effort = effort_limits(plant, s)
     limiter = builder.AddNamedSystem(
@@ -418,7 +482,7 @@ def add_limiter(
     systems["limiter"] = limiter
     base = systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded")
     if s.safety.enabled:
-        base = add_supervisor(builder, plant, s, systems, effort, limiter)
+        base = add_supervisor(builder, state, s, systems, effort, limiter)
     builder.Connect(base, limiter.GetInputPort("base_generalized_force_commanded"))
     terms = [systems[f"level_{i + 1}"] for i in range(num_levels)] + [systems["nullspace"]]
     for k, term in enumerate(terms):
@@ -429,9 +493,154 @@ def add_limiter(
     builder.Connect(
         plant.get_net_actuation_output_port(), limiter.GetInputPort("actuation_measured")
     )
-    builder.Connect(
-        limiter.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
+    return limiter.GetOutputPort("generalized_force_commanded")
+
+
+def sensing_is_ideal(s: Scenario) -> bool:
+    """Whether the controller reads the plant's true state (the default sensing)."""
+    c = s.sensing
+    return c.encoder_resolution == 0 and c.encoder_noise_std == 0 and c.velocity == "true"
+
+
+def add_sensing(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict
+) -> OutputPort:
+    """The state the controller reads: the plant's, or the "joint_sensing" measurement.
+
+    With the ideal defaults of `s.sensing` it is the plant's state port. Otherwise a
+    `JointSensing` system samples encoders and the velocity estimate once a tick; the
+    controller reads that sample when the plant next steps, and the observer, which updates after
+    that step, one tick later — so `observer_sample` holds its torque and contact inputs for one
+    tick too, and the three refer to the same step.
+    """
+    if sensing_is_ideal(s):
+        return plant.get_state_output_port()
+    c = s.sensing
+    sensing = builder.AddNamedSystem(
+        "joint_sensing",
+        JointSensing(
+            num_positions=plant.num_positions(),
+            resolution=c.encoder_resolution,
+            noise_std=c.encoder_noise_std,
+            differentiate=c.velocity == "differentiated",
+            cutoff_hz=c.velocity_cutoff_hz,
+            time_step=s.time_step,
+            seed=c.seed,
+        ),
     )
+    builder.Connect(plant.get_state_output_port(), sensing.GetInputPort("state"))
+    systems["joint_sensing"] = sensing
+    return sensing.GetOutputPort("state_measured")
+
+
+def observer_sample(
+    builder: DiagramBuilder, s: Scenario, systems: dict, name: str, port: OutputPort
+) -> OutputPort:
+    """`port` as the observer must read it: held one tick ("name", a ZeroOrderHold) when the
+    state it reads is the sampled measurement of `add_sensing`, else unchanged."""
+    if sensing_is_ideal(s):
+        return port
+    hold = builder.AddNamedSystem(name, ZeroOrderHold(s.time_step, port.size()))
+    builder.Connect(port, hold.get_input_port())
+    systems[name] = hold
+    return hold.get_output_port()
+
+
+def tick_delay(ticks: int, n: int, h: float):
+    """A C++ system whose output when the plant steps is its input of `ticks` ticks before.
+
+    Measured on drake 1.51.1: a ZeroOrderHold(h) delays by one tick as the plant's step sees it,
+    and DiscreteTimeDelay(h, d) by d + 1 (its buffer holds the current sample too).
+    """
+    if ticks == 1:
+        return ZeroOrderHold(h, n)
+    return DiscreteTimeDelay(h, ticks - 1, n)
+
+
+def connect_actuation(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, command: OutputPort
+) -> None:
+    """The torque command to the motors, and the torque the observer integrates.
+
+    The command reaches the plant's actuation input directly, or `sensing.command_delay_ticks`
+    k later ("command_delay": `tick_delay`, or a JitteredDelay with `command_jitter_ticks`).
+
+    The observer integrates what a real controller knows: the command it sent for the step just
+    taken, k ticks late (the nominal FRI delay is known). That is the plant's net actuation
+    whenever the plant applies the command as sent — with no jitter and no effort clamping. With
+    jitter, it reads "command_sent", a jitter-free copy of the delay line, so the jitter is a
+    disturbance it does not know. (It cannot sample the command itself: in this event order a
+    system's update sees the plant's next state, not the one the command was computed from.)
+    The delay line samples the command in its update, which with the sampled measurement of
+    `add_sensing` sees exactly the controller's inputs of the step; with ideal sensing the force
+    integral and r of that sample are one tick older than the state.
+    """
+    observer = systems.get("observer")
+    n = plant.num_velocities()
+    c = s.sensing
+    k = int(c.command_delay_ticks)
+    applied = command
+    known = plant.get_net_actuation_output_port()
+    if k > 0:
+        if c.command_jitter_ticks > 0:
+            delay = JitteredDelay(
+                size=n,
+                delay_ticks=k,
+                jitter_ticks=c.command_jitter_ticks,
+                time_step=s.time_step,
+                seed=c.seed,
+            )
+            sent = builder.AddNamedSystem("command_sent", tick_delay(k, n, s.time_step))
+            builder.Connect(command, sent.get_input_port())
+            systems["command_sent"] = sent
+            known = sent.get_output_port()
+        else:
+            delay = tick_delay(k, n, s.time_step)
+        systems["command_delay"] = builder.AddNamedSystem("command_delay", delay)
+        builder.Connect(command, delay.get_input_port())
+        applied = delay.get_output_port()
+    if observer is not None:  # a baseline has none
+        builder.Connect(
+            observer_sample(builder, s, systems, "observer_actuation_hold", known),
+            observer.GetInputPort("actuation_measured"),
+        )
+    builder.Connect(applied, plant.get_actuation_input_port())
+
+
+def add_joint_friction(
+    builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict
+) -> None:
+    """The simulated robot's Coulomb–Stribeck joint friction ("joint_friction"), when set.
+
+    It drives the plant's applied generalized force input. The viscous part is already in the
+    plant as joint damping (scene.add_true_robot).
+    """
+    f = s.robot_errors.friction
+    n = plant.num_velocities()
+    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
+    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    if not np.any(coulomb) and not np.any(static):
+        return
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, s.q_initial)
+    friction = builder.AddNamedSystem(
+        "joint_friction",
+        JointFriction(
+            num_velocities=n,
+            coulomb=coulomb,
+            static=static,
+            stribeck_velocity=f.stribeck_velocity,
+            smoothing_velocity=f.smoothing_velocity,
+            time_step=s.time_step,
+            inertia=np.diag(plant.CalcMassMatrix(context)),
+        ),
+    )
+    builder.Connect(plant.get_state_output_port(), friction.GetInputPort("state"))
+    builder.Connect(
+        friction.GetOutputPort("generalized_force"),
+        plant.get_applied_generalized_force_input_port(),
+    )
+    systems["joint_friction"] = friction
 
 
 def _has_force(tasks) -> bool:
@@ -444,8 +653,8 @@ class BuiltScenario:
 
     scenario: Scenario  # the resolved copy
     diagram: Diagram
-    plant: MultibodyPlant
-    systems: dict[str, object]
+    plant: MultibodyPlant  # the simulated robot
+    systems: dict[str, object]  # with the controller's model under "model_plant"
     meshcat: object | None = None  # the Meshcat it draws in, if any
 
 
@@ -479,9 +688,15 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     s = resolved(scenario)
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_scene(
-        builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
+        builder,
+        robot=s.robot,
+        time_step=s.time_step,
+        environment=s.environment,
+        tool=s.tool,
+        robot_errors=s.robot_errors,
     )
     systems = add_selected_controller(builder, plant, s)
+    add_joint_friction(builder, plant, s, systems)
     pushes = add_pushes(builder, plant, s)
     systems["pushes"] = pushes
     systems["scene_graph"] = scene_graph
@@ -532,7 +747,7 @@ def check_force_directions(built: BuiltScenario) -> None:
     the tool's force on it points from the tip into the box (f_d · d > 0, d toward the box).
     """
     s = built.scenario
-    plant = built.plant
+    plant = built.systems["model_plant"]  # the tasks' frames are the model's
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, s.q_initial)
     for k in range(len(s.levels)):
@@ -572,10 +787,15 @@ __all__ = [
     "add_pushes",
     "add_controller",
     "add_selected_controller",
+    "add_joint_friction",
+    "add_sensing",
     "build_scenario",
     "check_force_directions",
     "check_initial_contact",
     "check_reach",
     "make_baseline",
+    "connect_actuation",
+    "observer_sample",
+    "sensing_is_ideal",
     "make_tasks",
 ]

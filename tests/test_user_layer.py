@@ -125,7 +125,10 @@ def test_set_overrides_any_field():
 @pytest.mark.parametrize(
     ("assignment", "expected"),
     [
-        ("observer.gian=50", "one of ['compensate', 'discretisation', 'gain']"),
+        (
+            "observer.gian=50",
+            "one of ['compensate', 'contact_cutoff_hz', 'discretisation', 'gain', 'tare_duration']",
+        ),
         ("pushes[7].force=[0,1,0]", "index below 4"),
         ("observer.gain=fast", "observer.gain: got 'fast', expected a number"),
         ("observer.gain", "PATH=VALUE"),
@@ -172,7 +175,16 @@ def test_list_shows_every_case(capsys):
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [line.split()[0] for line in lines] == scenario_names()
-    assert {"case1", "case2", "case3", "safety_stop", "singular_reach"} <= set(scenario_names())
+    assert {
+        "case1",
+        "case2",
+        "case3",
+        "safety_stop",
+        "singular_reach",
+        "case1_real",
+        "case2_real",
+        "case3_real",
+    } <= set(scenario_names())
 
 
 def test_progress_is_quiet_off_a_terminal():
