@@ -294,7 +294,10 @@ class ForceTask:
         contact_threshold: |f_f| above which the tool is in contact [N].
         kd_contact: K_fd per axis in contact [1/s]; None or empty: `kd`. A contact-transition
             gain schedule: a light damping sets the approach speed |K_fp f_d| / K_fd, a heavier
-            one damps the force loop once the tool touches (README: a clean first contact).
+            one damps the force loop once the tool touches (README: a clean first contact). The
+            damping moves from `kd` to `kd_contact` smoothly as |f_f| rises from the contact
+            threshold to |f_d| (`contact_weight`), not in one tick: a step in K_fd at the
+            approach speed would step the torque past the 1 N·m/ms rate limit of `limits:`.
         integral_band: integrate only while |f̃| is within this band [N] (conditional
             integration: the integral does not wind up while the force first rises); 0: always.
         field: where the task came from, used to name the bad field in errors (default `name`).
@@ -385,7 +388,16 @@ class ForceTask:
         new = integral + h * error
         return np.minimum(np.maximum(new, -self._bound), self._bound)
 
+    def contact_weight(self, force_W: np.ndarray) -> float:
+        """0 off contact, 1 from |f_f| = |f_d| on, a C¹ smoothstep between the contact threshold
+        and |f_d|: how far K_fd has moved from `kd` to `kd_contact`."""
+        f = float(np.linalg.norm(self.measured(force_W)))
+        top = max(float(np.linalg.norm(self.target[self.rows])), 2.0 * self.contact_threshold)
+        u = min(max((f - self.contact_threshold) / (top - self.contact_threshold), 0.0), 1.0)
+        return u * u * (3.0 - 2.0 * u)
+
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray, force_W, integral) -> np.ndarray:
-        """ẍ_cf of eq 23 without the observer term, (k,); K_fd is `kd_contact` in contact."""
-        kd = self.kd_contact if self.in_contact(force_W) else self.kd
+        """ẍ_cf of eq 23 without the observer term, (k,); K_fd blends from `kd` to `kd_contact`
+        with `contact_weight`."""
+        kd = self.kd + self.contact_weight(force_W) * (self.kd_contact - self.kd)
         return self.kp * self.force_error(force_W) + self.ki * integral - kd * xdot_bar
