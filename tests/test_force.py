@@ -298,3 +298,30 @@ def test_case1_first_contact_is_clean(case1_runs):
         assert force["first_contact_peak"] == pytest.approx(
             force["force_desired"] * (1 + force["first_contact_overshoot"])
         )
+
+
+def test_case1_needs_no_limiting_and_no_safety_event(case1_runs):
+    """Shipped Case I, first contact included, stays inside the safety layer's limits: no tick
+    is limited (the rate limit included: K_fd blends into kd_contact as the force rises), no
+    fallback and no singular level (issue 7)."""
+    for metrics in (case1_runs[0], case1_runs[2]):
+        assert metrics["limits"]["saturated_fraction"] == 0.0
+        assert metrics["limits"]["peak_rate_Nm_per_ms"] < 1.0
+        assert metrics["safety"]["events"] == [] and metrics["singularity"]["events"] == []
+
+
+def test_contact_weight_blends_the_damping_smoothly():
+    """K_fd moves from kd to kd_contact with a C¹ weight of |f_f|: 0 below the contact
+    threshold, 1 from |f_d| on, monotone between (so no torque step at first contact)."""
+    from drake_prioctl.builder import make_tasks
+    from drake_prioctl.scenarios import resolved
+    from drake_prioctl.scene import make_model_plant
+
+    s = resolved(load_scenario("case1"))
+    plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    (task,) = [t for level in make_tasks(plant, s) for t in level if t.kind == "force"]
+    forces = np.linspace(0.0, 6.0, 61)
+    w = np.array([task.contact_weight(np.array([0.0, 0.0, -f])) for f in forces])
+    assert np.all(w[forces <= task.contact_threshold] == 0.0)
+    assert np.all(w[forces >= 5.0] == 1.0)
+    assert np.all(np.diff(w) >= 0.0) and np.max(np.diff(w)) < 0.1
