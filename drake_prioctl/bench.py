@@ -9,29 +9,36 @@ the rest of the machine).
 
 - For a case with contact (Case I) the C++ controller holds the configuration where our run
   ends, pressing the panel, so that both runs carry the same contact.
-- Both runs are bare: no logging monitor, no Meshcat. The tick is measured in a third run with a
-  monitor that only times the evaluation of the torque that drives the plant: that evaluation,
-  right after the plant's step, computes the whole controller once and the next tick's discrete
-  updates reuse it from the cache (see run.py). The observer's own update is in the CPU ratio,
-  not in the tick.
+- Both runs are bare: no logging monitor, no Meshcat. The tick (`tick_at_states`) is the whole
+  controller's work for one step, without the plant's: the torque that drives the plant and every
+  controller system's periodic update, timed at seeded states near q_initial, each from a cold
+  cache.
 - `levels_benchmark` times one tick at fresh states for 1..N one-dimensional position levels,
   to show how the cost grows per level.
 
 Imports run one way: cli → bench → builder / run.
 """
 
+import copy
 import dataclasses
 import json
 import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.framework import DiagramBuilder
 
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.builder import BuiltScenario, add_pushes, build_scenario
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import LevelConfig, Scenario, TaskConfig, load_scenario, resolved
+from drake_prioctl.scenarios import (
+    LevelConfig,
+    Scenario,
+    SensingConfig,
+    TaskConfig,
+    load_scenario,
+    resolved,
+)
 from drake_prioctl.scene import add_scene
 
 IDC_KP = 900.0  # [1/s^2]
@@ -82,22 +89,6 @@ def _timed_run(diagram, plant, q0, duration: float, monitor=None) -> float:
     return time.process_time() - t0
 
 
-class _TickTimer:
-    """A monitor that times the evaluation of the torque driving the plant, once per step."""
-
-    def __init__(self, port):
-        self.port = port
-        self.system = port.get_system()
-        self.times: list[float] = []
-
-    def __call__(self, root_context):
-        ctx = self.system.GetMyContextFromRoot(root_context)
-        t0 = time.perf_counter()
-        self.port.Eval(ctx)
-        self.times.append(time.perf_counter() - t0)
-        return EventStatus.Succeeded()
-
-
 @dataclasses.dataclass
 class CaseBench:
     """The bench of one case; times in µs, CPU in s."""
@@ -129,10 +120,11 @@ def bench_case(name: str, *, duration: float | None = None, repeats: int = 2) ->
         ours.append(_timed_run(built.diagram, built.plant, q0, s.duration))
         diagram, plant = idc_diagram(s, q_hold)
         idc.append(_timed_run(diagram, plant, q0, s.duration))
-    built = build_scenario(s)
-    timer = _TickTimer(_actuation_source(built))
-    _timed_run(built.diagram, built.plant, q0, s.duration, timer)
-    ticks = np.asarray(timer.times[10:]) * 1e6
+    # The tick is timed on the plant's true state: with sampled sensing the controller would
+    # read a held measurement that a new plant state does not invalidate.
+    ideal = copy.deepcopy(s)
+    ideal.sensing = SensingConfig()
+    ticks = tick_at_states(build_scenario(ideal), samples=500)
     cpu, cpu_idc = min(ours), min(idc)
     return CaseBench(
         scenario=s.name,
@@ -173,15 +165,27 @@ def levels_scenario(count: int) -> Scenario:
     return s
 
 
+def _controller_updates(built: BuiltScenario, root) -> list:
+    """(system, context) of every system with periodic discrete updates, the plant excepted:
+    the observer, the force integrals, the limiter, the supervisor, the sensing path ..."""
+    out = []
+    for system in built.diagram.GetSystems():
+        if system is built.plant or system.GetUniquePeriodicDiscreteUpdateAttribute() is None:
+            continue
+        out.append((system, system.GetMyContextFromRoot(root)))
+    return out
+
+
 def tick_at_states(built: BuiltScenario, samples: int = 400, seed: int = 0) -> np.ndarray:
-    """Times [µs] of one controller tick — the torque driving the plant and the observer's
-    update — at seeded random states near q_initial (every evaluation starts cold)."""
+    """Times [µs] of one whole controller tick at seeded random states near q_initial: the
+    torque that drives the plant, then every controller system's periodic update (observer,
+    force integral, limiter, supervisor, sensing), each tick starting cold from a new state —
+    the controller's share of a step, without the plant's."""
     ctx = built.diagram.CreateDefaultContext()
     plant_ctx = built.plant.GetMyMutableContextFromRoot(ctx)
     port = _actuation_source(built)
     port_ctx = port.get_system().GetMyContextFromRoot(ctx)
-    obs = built.systems["observer"]
-    obs_ctx = obs.GetMyContextFromRoot(ctx)
+    updates = _controller_updates(built, ctx)
     rng = np.random.default_rng(seed)
     q0 = np.asarray(built.scenario.q_initial)
     times = []
@@ -190,7 +194,8 @@ def tick_at_states(built: BuiltScenario, samples: int = 400, seed: int = 0) -> n
         built.plant.SetPositionsAndVelocities(plant_ctx, x)
         t0 = time.perf_counter()
         port.Eval(port_ctx)
-        obs.EvalUniquePeriodicDiscreteUpdate(obs_ctx)
+        for system, system_ctx in updates:
+            system.EvalUniquePeriodicDiscreteUpdate(system_ctx)
         times.append(time.perf_counter() - t0)
     return np.asarray(times[10:]) * 1e6
 
