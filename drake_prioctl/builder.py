@@ -27,6 +27,7 @@ from drake_prioctl.systems.controller import (
     TaskHierarchy,
     TaskLevelController,
 )
+from drake_prioctl.systems.joint_limits import JointLimitGuard
 from drake_prioctl.systems.observer import MomentumObserver
 from drake_prioctl.systems.pushes import Push, PushSource
 from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
@@ -201,6 +202,7 @@ def add_controller(
             stiffness=s.nullspace.stiffness,
             damping=s.nullspace.damping,
             **share,
+            joint_limits=null_space_limits(plant, s),
         ),
     )
     compensation = builder.AddNamedSystem(
@@ -390,6 +392,41 @@ def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
     return base.get_output_port()
 
 
+def null_space_limits(plant: MultibodyPlant, s: Scenario):
+    """The joint-limit potential of the null space (layer 1 of systems/joint_limits.py) as the
+    `joint_limits` argument of NullSpaceImpedance, or None when `limits` turn it off."""
+    lim = s.limits
+    if not (lim.enabled and lim.joint_margin > 0.0):
+        return None
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    return (lower, upper, lim.joint_margin, lim.joint_stiffness, lim.joint_damping)
+
+
+def add_joint_guard(builder, plant, s: Scenario, systems: dict, effort, base):
+    """The JointLimitGuard ("joint_guard", layer 2 of systems/joint_limits.py) added to the
+    limiter's never-shed `base` ("guarded_base"); returns the output port of the sum, or `base`
+    unchanged when `limits.guard_margin` is 0."""
+    lim = s.limits
+    if lim.guard_margin <= 0.0 or lim.guard_torque <= 0.0:
+        return base
+    n = plant.num_velocities()
+    guard = builder.AddNamedSystem(
+        "joint_guard",
+        JointLimitGuard(
+            lower=plant.GetPositionLowerLimits(),
+            upper=plant.GetPositionUpperLimits(),
+            margin=lim.guard_margin,
+            peak=lim.guard_torque * effort,
+        ),
+    )
+    systems["joint_guard"] = guard
+    builder.Connect(systems["dynamics"].GetOutputPort("arm_dynamics"), guard.get_input_port())
+    total = builder.AddNamedSystem("guarded_base", Adder(2, n))
+    builder.Connect(base, total.get_input_port(0))
+    builder.Connect(guard.get_output_port(), total.get_input_port(1))
+    return total.get_output_port()
+
+
 def add_limiter(
     builder: DiagramBuilder, plant: MultibodyPlant, s: Scenario, systems: dict, num_levels: int
 ) -> None:
@@ -419,6 +456,7 @@ def add_limiter(
     base = systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded")
     if s.safety.enabled:
         base = add_supervisor(builder, plant, s, systems, effort, limiter)
+    base = add_joint_guard(builder, plant, s, systems, effort, base)
     builder.Connect(base, limiter.GetInputPort("base_generalized_force_commanded"))
     terms = [systems[f"level_{i + 1}"] for i in range(num_levels)] + [systems["nullspace"]]
     for k, term in enumerate(terms):

@@ -168,6 +168,15 @@ class LimitsConfig:
         term_bound: scale each task level's torque, and the null space's, as a whole to an
             equal share of what gravity and Coriolis leave of the effort limits, so that the
             demand stays within them (a scaled term stays in the range of J̄_iᵀ: priority kept).
+        joint_margin: within this angle of a position limit [rad] a repulsive potential acts in
+            the null space (systems/joint_limits.py, layer 1); 0 turns it off.
+        joint_stiffness: its spring [Nm/rad]: the torque at the limit is joint_stiffness ·
+            joint_margin.
+        joint_damping: its damper at the limit [Nm s/rad].
+        guard_margin: within this angle of a limit [rad] the joint-limit guard acts above every
+            task (layer 2), so that a joint the tasks drive toward its limit stops before the
+            plant's joint-limit constraint engages; 0 turns it off.
+        guard_torque: the guard's torque at the limit, as a fraction of the joint's effort limit.
     """
 
     enabled: bool = True
@@ -178,6 +187,11 @@ class LimitsConfig:
     task_angular_velocity: float = 4.0
     task_angular_acceleration: float = 20.0
     term_bound: bool = True
+    joint_margin: float = 0.35
+    joint_stiffness: float = 100.0
+    joint_damping: float = 10.0
+    guard_margin: float = 0.25
+    guard_torque: float = 0.5
 
 
 @dataclasses.dataclass
@@ -458,6 +472,11 @@ def _check_safety(s: Scenario, n: int) -> None:
         "task_acceleration",
         "task_angular_velocity",
         "task_angular_acceleration",
+        "joint_margin",
+        "joint_stiffness",
+        "joint_damping",
+        "guard_margin",
+        "guard_torque",
     ):
         value = getattr(lim, name)
         if not (np.isfinite(value) and value >= 0):

@@ -24,6 +24,7 @@ from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize
+from drake_prioctl.systems.joint_limits import limit_torque_of
 from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import TaskKinematics
 
@@ -583,6 +584,11 @@ class NullSpaceImpedance(LeafSystem):
         full_joint_space: Section 5.4's fallback, Z = I.
         torque_limit, torque_share: as for `TaskLevelController`: the torque is scaled down to
             its share of the effort limits (None) left by gravity and Coriolis (None: no bound).
+        joint_limits: (lower, upper, margin, stiffness, damping) of the joint-limit potential
+            (systems/joint_limits.py, layer 1), or None: within `margin` [rad] of a position
+            limit a repulsive spring (stiffness [Nm/rad] at the margin's depth) and damper
+            [Nm s/rad] join K q̃ in the joint space and are projected with Z like it, so they
+            steer the redundancy away from the limits without touching the tasks.
     """
 
     def __init__(
@@ -594,10 +600,21 @@ class NullSpaceImpedance(LeafSystem):
         full_joint_space: bool = False,
         torque_limit=None,
         torque_share: float = 1.0,
+        joint_limits=None,
     ):
         super().__init__()
         self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
         self._torque_share = float(torque_share)
+        self._joint_limits = None
+        if joint_limits is not None:
+            lower, upper, margin, k, b = joint_limits
+            self._joint_limits = (
+                np.asarray(lower, float),
+                np.asarray(upper, float),
+                float(margin),
+                float(k) * float(margin),
+                float(b),
+            )
         q_desired = np.asarray(q_desired, dtype=float).reshape(-1)
         n = q_desired.size
         if not np.all(np.isfinite(q_desired)):
@@ -624,14 +641,17 @@ class NullSpaceImpedance(LeafSystem):
         )
 
     def torque(self, snapshot: HierarchySnapshot) -> np.ndarray:
-        """J̄_lᵀ (Z K q̃ − B v − Z C q̇), (nv,)."""
+        """J̄_lᵀ (Z (K q̃ + τ_jl) − B v − Z C q̇), (nv,); τ_jl the joint-limit potential (or 0)."""
         dyn = snapshot.dynamics
         q_tilde = self.q_desired - dyn.q
         if self._full:
             return self.stiffness * q_tilde - self.damping * dyn.v
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
-        f = Z @ (self.stiffness * q_tilde - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
+        joint = self.stiffness * q_tilde - dyn.Cv
+        if self._joint_limits is not None:
+            joint = joint + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
+        f = Z @ joint - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
         if self._torque_limit is None:
             return tau
