@@ -108,6 +108,7 @@ class _Recorder:
             self._limiting = None
         monitor = sys.get("singularity")
         self._sigma = port(monitor, "relative_sigma_estimated") if monitor else None
+        self._events = port(monitor, "singularity_events_estimated") if monitor else None
         supervisor = sys.get("supervisor")
         self._safety = port(supervisor, "safety_state_estimated") if supervisor else None
         self._residual = port(sys["observer"]) if "observer" in sys else None
@@ -161,6 +162,13 @@ class _Recorder:
             self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
         self.count += 1
         return EventStatus.Succeeded()
+
+    def singularity_events(self) -> list[dict] | None:
+        """The SingularityMonitor's events at the last context seen (None: no monitor, or no
+        tick yet)."""
+        if getattr(self, "_events", None) is None:
+            return None
+        return list(self._events[0].Eval(self._events[1]))
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.rows.items()}
@@ -246,8 +254,12 @@ def compute_metrics(
     wall_s: float,
     tick_s: list[float],
     audit: tuple[float, float],
+    singularity_events: list[dict] | None = None,
 ) -> dict:
-    """The metrics of a run (see README): tasks, observer, null space, priority audit, speed."""
+    """The metrics of a run (see README): tasks, observer, null space, priority audit, speed.
+
+    `singularity_events` are the SingularityMonitor's (its output port at the end of the run);
+    None rebuilds them from the logged σ (see `safety_metrics`)."""
     s = built.scenario
     t = log["t"]
     if t.size == 0:  # failed before the first tick was logged
@@ -321,7 +333,7 @@ def compute_metrics(
         if "hierarchy" in built.systems
         else None  # a baseline has no hierarchy of eqs 6–15 to audit
     )
-    metrics.update(safety_metrics(built, log))
+    metrics.update(safety_metrics(built, log, singularity_events))
     return metrics
 
 
@@ -337,8 +349,13 @@ def intervals_of(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
-def safety_metrics(built: BuiltScenario, log: dict[str, np.ndarray]) -> dict:
-    """The `limits`, `singularity` and `safety` sections of metrics.json (see the README)."""
+def safety_metrics(
+    built: BuiltScenario, log: dict[str, np.ndarray], singularity_events: list[dict] | None = None
+) -> dict:
+    """The `limits`, `singularity` and `safety` sections of metrics.json (see the README).
+
+    The singularity events are the SingularityMonitor's port when given; else (a log read
+    back from log.npz) they are rebuilt from the logged σ with the same threshold."""
     s = built.scenario
     t = log["t"]
     effort = effort_of(built)
@@ -359,8 +376,8 @@ def safety_metrics(built: BuiltScenario, log: dict[str, np.ndarray]) -> dict:
         "saturated_fraction": float(np.mean(limited)) if t.size else 0.0,
     }
     sigma = log["sigma"]
-    events = []
-    if sigma.size and s.hierarchy.singular_start > 0:
+    events = list(singularity_events) if singularity_events is not None else []
+    if singularity_events is None and sigma.size and s.hierarchy.singular_start > 0:
         for level in range(sigma.shape[1]):
             for a, b in intervals_of(sigma[:, level] < s.hierarchy.singular_start):
                 events.append(
@@ -505,7 +522,14 @@ def simulate(
         if failure is not None:
             raise SimulationDiverged(failure[0], failure[1], None, log) from failure[2]
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged log may hold huge values
-        metrics = compute_metrics(built, log, wall, recorder.tick_s, (recorder.eq13, recorder.eq14))
+        metrics = compute_metrics(
+            built,
+            log,
+            wall,
+            recorder.tick_s,
+            (recorder.eq13, recorder.eq14),
+            recorder.singularity_events(),
+        )
     metrics["interrupted"] = interrupted
     metrics["overrides"] = list(overrides)
     if failure is not None:

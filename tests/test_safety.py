@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from drake_prioctl.builder import build_scenario
 from drake_prioctl.cli import main
@@ -199,7 +200,8 @@ def test_track_singular_keeps_start_and_minimum_per_level():
 
 def test_singularity_monitor_reports_a_singular_start():
     """In the built case3 diagram started at the stretched q = 0, the monitor's ports report
-    level 1's σ ≈ 0 and, after one update, an event that started at t = 0."""
+    level 1's σ ≈ 0 and, after two ticks, an open event of level 1 that started at t = 0 with
+    its minimum σ."""
     s = _with("case3", "q_initial=[0,0,0,0,0,0,0]")
     built = build_scenario(s)
     monitor = built.systems["singularity"]
@@ -208,14 +210,17 @@ def test_singularity_monitor_reports_a_singular_start():
         ["hierarchy"],
         ["relative_sigma_estimated", "singularity_events_estimated"],
     )
-    ctx = built.diagram.CreateDefaultContext()
+    simulator = Simulator(built.diagram)
+    ctx = simulator.get_mutable_context()
     built.plant.SetPositions(built.plant.GetMyMutableContextFromRoot(ctx), np.zeros(7))
     mctx = monitor.GetMyMutableContextFromRoot(ctx)
     sigma = monitor.GetOutputPort("relative_sigma_estimated").Eval(mctx)
     assert sigma.shape == (2,) and sigma[0] < 1e-6
-    mctx.SetDiscreteState(monitor.EvalUniquePeriodicDiscreteUpdate(mctx).value())
+    simulator.AdvanceTo(0.0015)
     events = monitor.GetOutputPort("singularity_events_estimated").Eval(mctx)
-    assert events[0] == 1.0 and events[1] == 0.0 and events[2] < 1e-6
+    first = [e for e in events if e["level"] == 1][0]
+    assert first["start"] == 0.0 and first["min_sigma"] < 1e-6
+    assert first["end"] == pytest.approx(0.0015)
 
 
 def test_limiter_ports_and_first_tick_rate():

@@ -369,13 +369,35 @@ def track_singular(memory: np.ndarray, sigma: np.ndarray, t: float, threshold: f
     return m.reshape(-1)
 
 
+def closed_events(before: np.ndarray, after: np.ndarray, t: float) -> list[dict]:
+    """The events that `track_singular` ended this tick (active in `before`, not in `after`), as
+    {level (1-based), start, end, min_sigma}; `end` is the first tick back above the threshold."""
+    a, b = before.reshape(-1, 3), after.reshape(-1, 3)
+    return [
+        {"level": int(k) + 1, "start": float(a[k, 1]), "end": float(t), "min_sigma": float(a[k, 2])}
+        for k in np.flatnonzero((a[:, 0] > 0.5) & (b[:, 0] < 0.5))
+    ]
+
+
+def event_list(closed, memory: np.ndarray, t: float) -> list[dict]:
+    """Every event so far, by start time: the `closed` ones and those still open at time `t`
+    (their `end` is `t`)."""
+    m = memory.reshape(-1, 3)
+    still = [
+        {"level": int(k) + 1, "start": float(m[k, 1]), "end": float(t), "min_sigma": float(m[k, 2])}
+        for k in np.flatnonzero(m[:, 0] > 0.5)
+    ]
+    return sorted([*closed, *still], key=lambda e: (e["start"], e["level"]))
+
+
 class SingularityMonitor(LeafSystem):
     """Every level's conditioning and its singularity events, each tick (Remark 4).
 
     Reads each level's relative σ_min (`Level.sigma`, set by the hierarchy's singularity
     handling) and keeps, per level, whether it is in an event (σ below `threshold`), when the
-    event started and the smallest σ so far, in its discrete state (`track_singular`). A lower
-    level that loses rank to the levels above shows here: none vanishes silently.
+    event started and the smallest σ so far, in its discrete state (`track_singular`), and the
+    events that have ended in its abstract state (`closed_events`). A lower level that loses
+    rank to the levels above shows here: none vanishes silently.
 
     .. pydrake_system::
 
@@ -386,7 +408,9 @@ class SingularityMonitor(LeafSystem):
         - relative_sigma_estimated
         - singularity_events_estimated
 
-    `singularity_events_estimated` is [active, start, min σ] for each task level.
+    `singularity_events_estimated` is the list of events so far, each a dict {level, start,
+    end, min_sigma} (an open event ends at the context's time): metrics.json's
+    `singularity.events` is this port at the end of the run.
 
     Args:
         num_levels: the task levels (l − 1).
@@ -400,18 +424,23 @@ class SingularityMonitor(LeafSystem):
         self._threshold = float(threshold)
         self._hierarchy = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._memory = self.DeclareDiscreteState(3 * self._levels)
-        self.DeclarePeriodicDiscreteUpdateEvent(float(time_step), 0.0, self._update)
+        self._closed = self.DeclareAbstractState(AbstractValue.Make(()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(float(time_step), 0.0, self._update)
         self.DeclareVectorOutputPort(
             "relative_sigma_estimated",
             self._levels,
             self._calc_sigma,
             prerequisites_of_calc={self.input_port_ticket(self._hierarchy.get_index())},
         )
-        self.DeclareVectorOutputPort(
+        self.DeclareAbstractOutputPort(
             "singularity_events_estimated",
-            3 * self._levels,
+            lambda: AbstractValue.Make([]),
             self._calc_events,
-            prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
+            prerequisites_of_calc={
+                self.discrete_state_ticket(self._memory),
+                self.abstract_state_ticket(self._closed),
+                self.time_ticket(),
+            },
         )
 
     def _sigma(self, context: Context) -> np.ndarray:
@@ -421,12 +450,17 @@ class SingularityMonitor(LeafSystem):
     def _calc_sigma(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._sigma(context))
 
-    def _calc_events(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._memory).get_value())
-
-    def _update(self, context: Context, discrete_state) -> None:
+    def _calc_events(self, context: Context, output) -> None:
         memory = context.get_discrete_state(self._memory).get_value()
-        discrete_state.set_value(
-            self._memory,
-            track_singular(memory, self._sigma(context), context.get_time(), self._threshold),
-        )
+        closed = context.get_abstract_state(self._closed).get_value()
+        output.set_value(event_list(closed, memory, context.get_time()))
+
+    def _update(self, context: Context, state) -> None:
+        memory = context.get_discrete_state(self._memory).get_value()
+        t = context.get_time()
+        after = track_singular(memory, self._sigma(context), t, self._threshold)
+        closed = context.get_abstract_state(self._closed).get_value()
+        ended = closed_events(memory, after, t)
+        state.get_mutable_discrete_state(self._memory).set_value(after)
+        if ended:
+            state.get_mutable_abstract_state(self._closed).set_value((*closed, *ended))
