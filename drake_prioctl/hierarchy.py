@@ -86,6 +86,7 @@ __all__ = [
     "choose_columns",
     "null_space_basis",
     "prioritize",
+    "uncovered",
 ]
 
 METHODS = ("ott", "svd")
@@ -439,6 +440,42 @@ def _as_matrix(x, name: str, *args) -> np.ndarray:
     return a
 
 
+def task_scales(raw_diag: np.ndarray, sizes: Sequence[int]) -> np.ndarray:
+    """Per row of a level, 1 / √(mean of diag(J_t M⁻¹ J_tᵀ) over its task t's rows), (n_i,).
+
+    `raw_diag` is diag(J_i M⁻¹ J_iᵀ) of the level's raw Jacobian, `sizes` its tasks' row
+    counts. Scaling the rows by it makes each task's block unit-size in the metric M⁻¹, so the
+    level's relative σ compares directions, not units. If Λ̂ is the Λ̄ of the scaled rows S J,
+    that of J is S Λ̂ S (Λ̄ = (J̄ M⁻¹ J̄ᵀ)⁻¹): the healthy directions are unchanged by it.
+    """
+    out = np.empty_like(raw_diag)
+    start = 0
+    for size in sizes:
+        block = raw_diag[start : start + size]
+        mean = float(block.mean())
+        out[start : start + size] = 1.0 / math.sqrt(mean) if mean > 0.0 else 1.0
+        start += size
+    return out
+
+
+def uncovered(hierarchy: Hierarchy, tau: np.ndarray) -> np.ndarray:
+    """The part of the joint torque `tau` (n,) that no level of `hierarchy` acts on:
+    τ − Σ_i J̄_iᵀ Λ̄_i J̄_i M⁻¹ τ over the task levels and the null-space level.
+
+    When every level is healthy the levels together span the joint space (eqs 14–15) and this
+    is zero (to rounding). Near a singularity the singularity handling takes directions out of
+    a level (Λ̄_i has no weight on them) and the null-space basis of a rank-deficient stack is
+    the damped one, whose fixed size cannot hold the directions the level lost: those motions
+    are then in no level at all. The torque returned acts there only (its effect on the healthy
+    directions of every level is J̄_i M⁻¹ of it, zero by eq 14), so a controller can give them
+    an impedance instead of leaving them free.
+    """
+    out = tau.copy()
+    for level in hierarchy.levels:
+        out -= level.Jbar.T @ (level.Lambda @ (level.Jbar_Minv @ tau))
+    return out
+
+
 def singular_weights(sigma: np.ndarray, start: float, end: float) -> np.ndarray:
     """The share w ∈ [0, 1] of task control kept in a direction of relative σ `sigma`.
 
@@ -544,6 +581,7 @@ def prioritize(
     check: bool = True,
     sigma_start: float = 0.0,
     sigma_end: float = 0.0,
+    blocks: Sequence[Sequence[int]] | None = None,
 ) -> Hierarchy:
     """The prioritized hierarchy of eqs 6-15 for task levels J_1 .. J_{l-1} plus the null space.
 
@@ -584,6 +622,11 @@ def prioritize(
             rank-deficient level is handled, not refused. Its stack's Z uses the damped Ott block
             with δ = 0.2 ``sigma_end`` (relative), so eq 13 holds to O(δ²) there and exactly
             elsewhere.
+        blocks: per level, the row counts of its tasks (e.g. (3, 2): an orientation task and a
+            position task). With the singularity handling, each task's rows are first scaled
+            to a unit mean of diag(J_t M⁻¹ J_tᵀ) (`task_scales`), so that the relative σ of a
+            level mixing tasks does not depend on their units (rad against m); a level of one
+            task is unchanged by it. None: no scaling.
         reselect_condition: re-choose a given Ott split when its A1 has condition number
             ‖A1‖_F ‖A1⁻¹‖_F above this (the new split is kept only if it is better
             conditioned). Z then jumps to another basis of the same null space: the null-space
@@ -611,6 +654,7 @@ def prioritize(
                 nullspace_dot,
                 sigma_start,
                 sigma_end,
+                blocks,
             )
     _check_method(method)
     M = _as_matrix(M, "M")
@@ -685,6 +729,13 @@ def prioritize(
                 splits.append(_check_columns(cols, m, n, i))
     if not damping >= 0.0 or not math.isfinite(damping):
         raise HierarchyError(f"damping: expected a finite float ≥ 0, got {damping!r}")
+    if blocks is not None and (
+        len(blocks) != n_levels or any(sum(b) != d for b, d in zip(blocks, dims, strict=False))
+    ):
+        raise HierarchyError(
+            f"blocks: expected the row counts of each level's tasks, summing to {dims}, got "
+            f"{blocks!r}"
+        )
     if sigma_start > 0.0 and not 0.0 <= sigma_end < sigma_start <= 1.0:
         raise HierarchyError(
             f"sigma_start, sigma_end: expected 0 ≤ sigma_end < sigma_start ≤ 1, got "
@@ -705,6 +756,7 @@ def prioritize(
             nullspace_dot,
             float(sigma_start),
             float(sigma_end),
+            blocks,
         )
 
 
@@ -721,6 +773,7 @@ def _hierarchy(
     nullspace_dot=True,
     sigma_start=0.0,
     sigma_end=0.0,
+    blocks=None,
 ):
     """The computation of :func:`prioritize` on validated inputs (under ``_ERRSTATE``)."""
     n_levels = len(Js)
@@ -728,6 +781,19 @@ def _hierarchy(
     def level_lambda(Linv, J, i):
         """(Λ̄, σ, D, singular) of level i, with or without the singularity handling."""
         if sigma_start > 0.0:
+            sizes = blocks[i - 1] if blocks is not None else ()
+            if len(sizes) > 1:
+                raw = np.diag(Linv) if J is None else np.einsum("ij,ij->i", _dot(J, M_inv), J)
+                scale = task_scales(raw, sizes)
+                Lam, sig, D, sing = _lambda_singular(
+                    Linv * np.outer(scale, scale),
+                    None if J is None else scale[:, None] * J,
+                    M_inv,
+                    sigma_start,
+                    sigma_end,
+                )
+                outer = np.outer(scale, scale)
+                return Lam * outer, sig, None if D is None else D * outer, sing
             return _lambda_singular(Linv, J, M_inv, sigma_start, sigma_end)
         Lam, sing = _lambda(Linv, J, M_inv, i, damping, rank_tol)
         return Lam, 1.0, None, sing

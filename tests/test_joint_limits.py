@@ -76,7 +76,8 @@ def test_singular_reach_keeps_every_joint_off_its_limits_and_never_falls_back():
 def test_singularity_events_come_from_the_monitor_port_and_match_the_logged_sigma():
     """metrics.json's singularity events are the SingularityMonitor's port at the end of the run;
     on singular_reach (1.5 s) they agree with the events read off the logged σ: same levels,
-    starts and minimum σ, and ends within a tick."""
+    starts and ends within a tick, and the minimum σ of the same samples up to that one-tick
+    phase (the monitor updates before the plant steps, the log is taken after)."""
     metrics, log = simulate(
         load_scenario("singular_reach"), duration=1.5, figures=False, replay=False
     )
@@ -88,11 +89,12 @@ def test_singularity_events_come_from_the_monitor_port_and_match_the_logged_sigm
         below = np.concatenate([[False], sigma[:, level] < threshold, [False]])
         edges = np.flatnonzero(np.diff(below.astype(int)))
         for a, b in zip(edges[::2], edges[1::2] - 1, strict=True):
-            expected.append((level + 1, t[a], t[b], sigma[a : b + 1, level].min()))
+            lows = [sigma[max(a + k, 0) : b + 1 + k, level].min() for k in (-1, 0, 1)]
+            expected.append((level + 1, t[a], t[b], lows))
     assert events and len(events) == len(expected)
     for event, (level, start, end, low) in zip(
         events, sorted(expected, key=lambda e: (e[1], e[0])), strict=True
     ):
-        assert event["level"] == level and event["start"] == pytest.approx(start)
+        assert event["level"] == level and abs(event["start"] - start) <= 1.5e-3
         assert abs(event["end"] - end) <= 1.5e-3
-        assert event["min_sigma"] == pytest.approx(low)
+        assert any(event["min_sigma"] == pytest.approx(x) for x in low)

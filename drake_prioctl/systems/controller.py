@@ -23,7 +23,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.hierarchy import Hierarchy, prioritize
+from drake_prioctl.hierarchy import Hierarchy, prioritize, uncovered
 from drake_prioctl.systems.joint_limits import limit_torque_of
 from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import TaskKinematics
@@ -225,6 +225,7 @@ class TaskHierarchy(LeafSystem):
         jacobians = [self._jacobian(level, self._ctx) for level in self._levels]
         if self._sigma["sigma_start"] > 0.0:
             self._check_structural_rank(plant, q_reference, method)
+        self._sigma["blocks"] = tuple(tuple(t.dim for t in level) for level in self._levels)
         self._columns = prioritize(
             M, jacobians, method=method, damping=self._damping, **self._sigma
         ).columns
@@ -381,8 +382,9 @@ class TaskLevelController(LeafSystem):
         slow_sigma, slowest: below relative σ `slow_sigma` the speed bound of the position tasks
             shrinks in proportion to the level's σ, down to the fraction `slowest` of it (0: no
             slowing): near a singularity the same task speed needs joint speeds growing as 1/σ.
-            (Orientation tasks are not slowed: a level mixing rotation and position rows has a
-            low relative σ from its units alone, as Case II's level 1, about 0.056.)
+            (Orientation tasks are not slowed. The level's σ is measured with each task's rows
+            normalised, `prioritize(blocks=...)`, so a level mixing rad and m rows is not
+            slowed by its units: Case II's level 1 reads ≥ 0.15, not 0.058.)
         torque_limit, torque_share: with the effort limits τ_max (nv,) [Nm] (None: no bound),
             the level's torque is scaled down as a whole to within `headroom`(τ_max,
             torque_share, C q̇ − τ_g): its share of what gravity and Coriolis leave. Scaling keeps
@@ -653,6 +655,10 @@ class NullSpaceImpedance(LeafSystem):
             joint = joint + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
         f = Z @ joint - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
+        if any(level.singular_damping is not None for level in snapshot.hierarchy.levels[:-1]):
+            # Directions a singular level gave up are in no level (`uncovered`): the same
+            # joint impedance holds them, instead of leaving them free.
+            tau = tau + uncovered(snapshot.hierarchy, joint + dyn.Cv - self.damping * dyn.v)
         if self._torque_limit is None:
             return tau
         return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
