@@ -191,7 +191,7 @@ class LimitsConfig:
     joint_stiffness: float = 100.0
     joint_damping: float = 10.0
     guard_margin: float = 0.25
-    guard_torque: float = 0.5
+    guard_torque: float = 1.0
 
 
 @dataclasses.dataclass
