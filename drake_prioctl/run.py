@@ -367,7 +367,12 @@ def safety_metrics(
         if limiting.size
         else np.zeros(t.size, dtype=bool)
     )
-    rate = np.abs(np.diff(applied, axis=0)) / (np.diff(t)[:, None] * 1e3) if t.size > 1 else []
+    # Per controller tick: a run recorded for Meshcat is also logged at its publish times,
+    # between ticks, where a change of one tick over a shorter interval is not a faster rate.
+    h = s.time_step
+    on_tick = np.abs(t / h - np.round(t / h)) < 1e-6
+    tt, held = t[on_tick], applied[on_tick]
+    rate = np.abs(np.diff(held, axis=0)) / (np.diff(tt)[:, None] * 1e3) if tt.size > 1 else []
     out["limits"] = {
         "effort_Nm": [float(x) for x in effort],
         "peak_demand_ratio": float(np.max(np.abs(demand) / effort)) if t.size else 0.0,

@@ -1,0 +1,42 @@
+"""Leaving the stretched, singular q = 0 for the paper's q_d (issue 7, the shipped check
+`leave_singular`)."""
+
+import numpy as np
+import pytest
+
+from drake_prioctl.run import simulate
+from drake_prioctl.scenarios import load_scenario
+
+LIMITS = np.radians([170, 120, 170, 120, 170, 120, 170])
+
+
+def test_leaving_q0_starts_singular_reported_and_within_the_limits():
+    """The first second of leave_singular: both levels' singular start is reported as events
+    from t = 0, no torque exceeds the effort limits, the rate stays within 1 Nm/ms, nothing is
+    NaN and no joint reaches its limit (joint 6, which the tasks drive toward it, is held off
+    by the guard)."""
+    metrics, log = simulate(
+        load_scenario("leave_singular"), duration=1.0, figures=False, replay=False
+    )
+    events = metrics["singularity"]["events"]
+    assert {e["level"] for e in events if e["start"] == 0.0} == {1, 2}
+    assert metrics["limits"]["peak_applied_ratio"] <= 1.0
+    assert metrics["limits"]["peak_rate_Nm_per_ms"] <= 1.0 + 1e-9
+    assert np.all(np.isfinite(log["q"])) and np.all(np.isfinite(log["tau"]))
+    assert float(np.max(np.abs(log["q"]) - LIMITS)) < -0.01
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 7: from q = 0 the tasks take joint 6 the wrong way (toward -120 deg, q_d has "
+    "+60 deg) and the arm settles on another branch; not converged to 1 mm within 3 s yet",
+)
+def test_leaving_q0_converges_to_the_paper_q_d_within_3_s():
+    """Issue 7's target: the flange within 1 mm of its target from t = 3 s on, with the applied
+    torque and its rate within the limits."""
+    metrics, log = simulate(load_scenario("leave_singular"), figures=False, replay=False)
+    after = log["t"] >= 3.0
+    assert metrics["limits"]["peak_applied_ratio"] <= 1.0
+    assert metrics["limits"]["peak_rate_Nm_per_ms"] <= 1.0 + 1e-9
+    assert float(np.linalg.norm(log["error_level_1"][after], axis=1).max()) <= 1e-3
