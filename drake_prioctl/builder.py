@@ -370,6 +370,7 @@ def add_supervisor(builder, plant, s: Scenario, systems: dict, effort, limiter):
             stiffness=np.broadcast_to(np.asarray(sup.stiffness, dtype=float), (n,)),
             damping=sup.damping,
             time_step=s.time_step,
+            position_limits=(plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()),
         ),
     )
     systems["supervisor"] = supervisor

@@ -9,6 +9,7 @@ from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario
 from drake_prioctl.systems.controller import ArmDynamics
 from drake_prioctl.systems.joint_limits import JointLimitGuard, activation, limit_torque_of
+from drake_prioctl.systems.safety import SafetySupervisor, limit_reaction
 
 LOWER, UPPER = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
 
@@ -98,3 +99,44 @@ def test_singularity_events_come_from_the_monitor_port_and_match_the_logged_sigm
         assert event["level"] == level and abs(event["start"] - start) <= 1.5e-3
         assert abs(event["end"] - end) <= 1.5e-3
         assert any(event["min_sigma"] == pytest.approx(x) for x in low)
+
+
+def test_limit_reaction_marks_only_a_joint_at_its_limit_pushed_away_from_it():
+    """limit_reaction: a joint within the tolerance of a limit whose residual points away from
+    that limit (the constraint's reaction) is marked; the same residual away from the limit, or
+    pointing into the limit, is not."""
+    lower, upper = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    q = np.array([-0.995, 0.995, 0.0])
+    assert limit_reaction(q, np.array([5.0, -5.0, 5.0]), lower, upper, 0.01).tolist() == [
+        True,
+        True,
+        False,
+    ]
+    assert not limit_reaction(q, np.array([-5.0, 5.0, -5.0]), lower, upper, 0.01).any()
+
+
+def test_supervisor_does_not_engage_on_a_joint_limit_reaction():
+    """SafetySupervisor alone (FixValue): a residual of 0.9 τ_max on a joint at its upper limit,
+    pointing away from it, does not engage the fallback; the same residual on a joint away from
+    its limits does."""
+    n = 2
+    sup = SafetySupervisor(
+        num_velocities=n,
+        effort=[10.0, 10.0],
+        engage=0.25,
+        release=0.1,
+        dwell=0.5,
+        blend=0.05,
+        stiffness=[100.0, 100.0],
+        damping=10.0,
+        time_step=1e-3,
+        position_limits=(np.array([-1.0, -1.0]), np.array([1.0, 1.0])),
+    )
+    ctx = sup.CreateDefaultContext()
+    sup.GetInputPort("external_generalized_force_estimated").FixValue(ctx, [-9.0, 0.0])
+    mode = []
+    for q0 in (0.999, 0.0):
+        sup.GetInputPort("state_estimated").FixValue(ctx, [q0, 0.0, 0.0, 0.0])
+        state = sup.EvalUniquePeriodicDiscreteUpdate(ctx).value()
+        mode.append(state[0])
+    assert mode == [0.0, 1.0]

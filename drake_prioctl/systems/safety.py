@@ -240,6 +240,26 @@ def supervise(
     return m
 
 
+# How near its limit a joint's residual may be the limit's reaction [rad]: the joint bounces off
+# the constraint by a few degrees while the observer's estimate of it decays (1/K_obs ≈ 7 ms).
+LIMIT_TOLERANCE = 0.05
+
+
+def limit_reaction(
+    q: np.ndarray, residual: np.ndarray, lower: np.ndarray, upper: np.ndarray, tolerance: float
+) -> np.ndarray:
+    """Which joints' residual is the plant's joint-limit reaction, (nv,) bool (pure).
+
+    Drake's joint-limit constraint acts on that joint's coordinate alone, pushing away from the
+    limit: a joint within `tolerance` [rad] of its lower limit with r_j > 0, or of its upper limit
+    with r_j < 0, reads its own constraint in r_j, not a push. (A push on the same joint in the
+    same direction is hidden with it; every other joint's estimate is unchanged.)
+    """
+    return ((q - lower < tolerance) & (residual > 0.0)) | (
+        (upper - q < tolerance) & (residual < 0.0)
+    )
+
+
 class SafetySupervisor(LeafSystem):
     """The fallback of §5.4: compliant joint impedance in the full joint space when the
     observer's estimate of the external torque passes a limit.
@@ -275,6 +295,11 @@ class SafetySupervisor(LeafSystem):
         stiffness: K per joint [Nm/rad], (nv,).
         damping: B [Nm s/rad].
         time_step: the controller period [s].
+        position_limits: (lower, upper) [rad], (nv,) each, or None. With them, a joint at its
+            limit whose residual is the limit's reaction (`limit_reaction`, within
+            LIMIT_TOLERANCE)
+            does not count toward `engage`: the observer sees the plant's joint-limit
+            constraint as an external torque, and that is not a person pushing.
     """
 
     def __init__(
@@ -289,9 +314,14 @@ class SafetySupervisor(LeafSystem):
         stiffness,
         damping: float,
         time_step: float,
+        position_limits=None,
     ):
         super().__init__()
         n = int(num_velocities)
+        self._position_limits = None
+        if position_limits is not None:
+            lower, upper = position_limits
+            self._position_limits = (np.asarray(lower, float), np.asarray(upper, float))
         self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
         self._K = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,)).copy()
         self._B = float(damping)
@@ -341,10 +371,13 @@ class SafetySupervisor(LeafSystem):
         x = self._state.Eval(context)
         r = self._residual.Eval(context)
         n = self._effort.size
+        ratio = np.abs(r) / self._effort
+        if self._position_limits is not None:
+            ratio[limit_reaction(x[:n], r, *self._position_limits, LIMIT_TOLERANCE)] = 0.0
         memory = supervise(
             self._memory_value(context),
             x[:n],
-            np.abs(r) / self._effort,
+            ratio,
             r,
             context.get_time(),
             self._h,
