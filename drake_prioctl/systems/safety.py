@@ -240,6 +240,26 @@ def supervise(
     return m
 
 
+# How near its limit a joint's residual may be the limit's reaction [rad]: the joint bounces off
+# the constraint by a few degrees while the observer's estimate of it decays (1/K_obs ≈ 7 ms).
+LIMIT_TOLERANCE = 0.05
+
+
+def limit_reaction(
+    q: np.ndarray, residual: np.ndarray, lower: np.ndarray, upper: np.ndarray, tolerance: float
+) -> np.ndarray:
+    """Which joints' residual is the plant's joint-limit reaction, (nv,) bool (pure).
+
+    Drake's joint-limit constraint acts on that joint's coordinate alone, pushing away from the
+    limit: a joint within `tolerance` [rad] of its lower limit with r_j > 0, or of its upper limit
+    with r_j < 0, reads its own constraint in r_j, not a push. (A push on the same joint in the
+    same direction is hidden with it; every other joint's estimate is unchanged.)
+    """
+    return ((q - lower < tolerance) & (residual > 0.0)) | (
+        (upper - q < tolerance) & (residual < 0.0)
+    )
+
+
 class SafetySupervisor(LeafSystem):
     """The fallback of §5.4: compliant joint impedance in the full joint space when the
     observer's estimate of the external torque passes a limit.
@@ -275,6 +295,11 @@ class SafetySupervisor(LeafSystem):
         stiffness: K per joint [Nm/rad], (nv,).
         damping: B [Nm s/rad].
         time_step: the controller period [s].
+        position_limits: (lower, upper) [rad], (nv,) each, or None. With them, a joint at its
+            limit whose residual is the limit's reaction (`limit_reaction`, within
+            LIMIT_TOLERANCE)
+            does not count toward `engage`: the observer sees the plant's joint-limit
+            constraint as an external torque, and that is not a person pushing.
     """
 
     def __init__(
@@ -289,9 +314,14 @@ class SafetySupervisor(LeafSystem):
         stiffness,
         damping: float,
         time_step: float,
+        position_limits=None,
     ):
         super().__init__()
         n = int(num_velocities)
+        self._position_limits = None
+        if position_limits is not None:
+            lower, upper = position_limits
+            self._position_limits = (np.asarray(lower, float), np.asarray(upper, float))
         self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
         self._K = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,)).copy()
         self._B = float(damping)
@@ -341,10 +371,13 @@ class SafetySupervisor(LeafSystem):
         x = self._state.Eval(context)
         r = self._residual.Eval(context)
         n = self._effort.size
+        ratio = np.abs(r) / self._effort
+        if self._position_limits is not None:
+            ratio[limit_reaction(x[:n], r, *self._position_limits, LIMIT_TOLERANCE)] = 0.0
         memory = supervise(
             self._memory_value(context),
             x[:n],
-            np.abs(r) / self._effort,
+            ratio,
             r,
             context.get_time(),
             self._h,
@@ -369,13 +402,35 @@ def track_singular(memory: np.ndarray, sigma: np.ndarray, t: float, threshold: f
     return m.reshape(-1)
 
 
+def closed_events(before: np.ndarray, after: np.ndarray, t: float) -> list[dict]:
+    """The events that `track_singular` ended this tick (active in `before`, not in `after`), as
+    {level (1-based), start, end, min_sigma}; `end` is the first tick back above the threshold."""
+    a, b = before.reshape(-1, 3), after.reshape(-1, 3)
+    return [
+        {"level": int(k) + 1, "start": float(a[k, 1]), "end": float(t), "min_sigma": float(a[k, 2])}
+        for k in np.flatnonzero((a[:, 0] > 0.5) & (b[:, 0] < 0.5))
+    ]
+
+
+def event_list(closed, memory: np.ndarray, t: float) -> list[dict]:
+    """Every event so far, by start time: the `closed` ones and those still open at time `t`
+    (their `end` is `t`)."""
+    m = memory.reshape(-1, 3)
+    still = [
+        {"level": int(k) + 1, "start": float(m[k, 1]), "end": float(t), "min_sigma": float(m[k, 2])}
+        for k in np.flatnonzero(m[:, 0] > 0.5)
+    ]
+    return sorted([*closed, *still], key=lambda e: (e["start"], e["level"]))
+
+
 class SingularityMonitor(LeafSystem):
     """Every level's conditioning and its singularity events, each tick (Remark 4).
 
     Reads each level's relative σ_min (`Level.sigma`, set by the hierarchy's singularity
     handling) and keeps, per level, whether it is in an event (σ below `threshold`), when the
-    event started and the smallest σ so far, in its discrete state (`track_singular`). A lower
-    level that loses rank to the levels above shows here: none vanishes silently.
+    event started and the smallest σ so far, in its discrete state (`track_singular`), and the
+    events that have ended in its abstract state (`closed_events`). A lower level that loses
+    rank to the levels above shows here: none vanishes silently.
 
     .. pydrake_system::
 
@@ -386,7 +441,9 @@ class SingularityMonitor(LeafSystem):
         - relative_sigma_estimated
         - singularity_events_estimated
 
-    `singularity_events_estimated` is [active, start, min σ] for each task level.
+    `singularity_events_estimated` is the list of events so far, each a dict {level, start,
+    end, min_sigma} (an open event ends at the context's time): metrics.json's
+    `singularity.events` is this port at the end of the run.
 
     Args:
         num_levels: the task levels (l − 1).
@@ -400,18 +457,23 @@ class SingularityMonitor(LeafSystem):
         self._threshold = float(threshold)
         self._hierarchy = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._memory = self.DeclareDiscreteState(3 * self._levels)
-        self.DeclarePeriodicDiscreteUpdateEvent(float(time_step), 0.0, self._update)
+        self._closed = self.DeclareAbstractState(AbstractValue.Make(()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(float(time_step), 0.0, self._update)
         self.DeclareVectorOutputPort(
             "relative_sigma_estimated",
             self._levels,
             self._calc_sigma,
             prerequisites_of_calc={self.input_port_ticket(self._hierarchy.get_index())},
         )
-        self.DeclareVectorOutputPort(
+        self.DeclareAbstractOutputPort(
             "singularity_events_estimated",
-            3 * self._levels,
+            lambda: AbstractValue.Make([]),
             self._calc_events,
-            prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
+            prerequisites_of_calc={
+                self.discrete_state_ticket(self._memory),
+                self.abstract_state_ticket(self._closed),
+                self.time_ticket(),
+            },
         )
 
     def _sigma(self, context: Context) -> np.ndarray:
@@ -421,12 +483,17 @@ class SingularityMonitor(LeafSystem):
     def _calc_sigma(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._sigma(context))
 
-    def _calc_events(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._memory).get_value())
-
-    def _update(self, context: Context, discrete_state) -> None:
+    def _calc_events(self, context: Context, output) -> None:
         memory = context.get_discrete_state(self._memory).get_value()
-        discrete_state.set_value(
-            self._memory,
-            track_singular(memory, self._sigma(context), context.get_time(), self._threshold),
-        )
+        closed = context.get_abstract_state(self._closed).get_value()
+        output.set_value(event_list(closed, memory, context.get_time()))
+
+    def _update(self, context: Context, state) -> None:
+        memory = context.get_discrete_state(self._memory).get_value()
+        t = context.get_time()
+        after = track_singular(memory, self._sigma(context), t, self._threshold)
+        closed = context.get_abstract_state(self._closed).get_value()
+        ended = closed_events(memory, after, t)
+        state.get_mutable_discrete_state(self._memory).set_value(after)
+        if ended:
+            state.get_mutable_abstract_state(self._closed).set_value((*closed, *ended))
