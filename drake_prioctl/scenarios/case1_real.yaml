@@ -38,6 +38,10 @@ levels:
         # peak falls from 9.9 N (98 % overshoot) to 5.4 N (8 %).
         kd_contact: [40.0]
         integral_band: 1.0
+        # The sensor below has 0.05 N of noise and a 0.07 N bias: the default 0.2 N threshold
+        # (4 noise_std, no bias) let noise spikes "touch" the panel at t = 0.003 s, so the
+        # contact gate sits at 0.5 N, above noise and bias (first contact then at 0.89 s).
+        contact_threshold: 0.5
       - name: tip_xy
         kind: position
         frame: tool_tip
