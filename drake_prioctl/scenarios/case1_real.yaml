@@ -35,7 +35,7 @@ levels:
         # A clean first contact (issue 8): in contact the force loop is better damped
         # (K_fd 15 -> 40 1/s) and the integral runs only within 1 N of f_d, so it does not wind
         # up while the force first rises. The approach keeps its 3.3 cm/s. The first-contact
-        # peak falls from 9.9 N (98 % overshoot) to 5.4 N (8 %).
+        # peak falls from 9.9 N (98 % overshoot) to 5.25 N (5 %).
         kd_contact: [40.0]
         integral_band: 1.0
         # The sensor below has 0.05 N of noise and a 0.07 N bias: the default 0.2 N threshold
