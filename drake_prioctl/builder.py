@@ -410,6 +410,15 @@ def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
     return np.broadcast_to(effort, (n,)).copy()
 
 
+def singular_start(s: Scenario, systems: dict) -> dict:
+    """The supervisor's start: toward q_d in joint space when a task level is singular at
+    q_initial (relative σ below `hierarchy.singular_start`), else nothing (see SafetySupervisor)."""
+    sigma = min(systems["hierarchy"].reference_sigma)
+    if s.hierarchy.singular_start <= 0.0 or sigma >= s.hierarchy.singular_start:
+        return {}
+    return {"start_toward": s.nullspace.q_desired, "start_sigma": sigma}
+
+
 def add_supervisor(builder, state: OutputPort, s: Scenario, systems: dict, effort, limiter):
     """The §5.4 SafetySupervisor ("supervisor"): it weights the limiter's task terms and adds
     its fallback impedance to the never-shed base ("base_sum" = compensation + fallback), whose
@@ -431,6 +440,7 @@ def add_supervisor(builder, state: OutputPort, s: Scenario, systems: dict, effor
             damping=sup.damping,
             time_step=s.time_step,
             position_limits=(model.GetPositionLowerLimits(), model.GetPositionUpperLimits()),
+            **singular_start(s, systems),
         ),
     )
     systems["supervisor"] = supervisor

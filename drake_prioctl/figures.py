@@ -35,7 +35,7 @@ def _intervals(metrics: dict) -> list[dict]:
     """The push intervals, then the fallback's and the singularity events' (safety layer)."""
     out = list(metrics.get("intervals", []))
     events = metrics.get("safety", {}).get("events", [])
-    engaged = [e["t"] for e in events if e["kind"] == "engage"]
+    engaged = [e["t"] for e in events if e["kind"] in ("engage", "singular_start")]
     released = [e["t"] for e in events if e["kind"] == "release"]
     end = metrics.get("duration_s", 0.0)
     for i, start in enumerate(engaged):

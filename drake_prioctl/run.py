@@ -460,11 +460,12 @@ def safety_metrics(
         ratio = np.abs(log["r"]) / effort
         for a, b in intervals_of(mode):
             joint = int(state[a, 3])
+            start = state[a, 0] > 1.5  # the approach from a singular start (SafetySupervisor)
             safety_events.append(
                 {
                     "t": float(state[a, 2]),
-                    "kind": "engage",
-                    "joint": joint + 1,
+                    "kind": "singular_start" if start else "engage",
+                    "joint": None if start else joint + 1,
                     "value": float(state[a, 4]),
                 }
             )

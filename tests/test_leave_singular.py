@@ -2,7 +2,6 @@
 `leave_singular`)."""
 
 import numpy as np
-import pytest
 
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario
@@ -26,17 +25,19 @@ def test_leaving_q0_starts_singular_reported_and_within_the_limits():
     assert float(np.max(np.abs(log["q"]) - LIMITS)) < -0.01
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 7: from q = 0 the tasks take joint 6 the wrong way (toward -120 deg, q_d has "
-    "+60 deg) and the arm settles on another branch; not converged to 1 mm within 3 s yet",
-)
 def test_leaving_q0_converges_to_the_paper_q_d_within_3_s():
-    """Issue 7's target: the flange within 1 mm of its target from t = 3 s on, with the applied
-    torque and its rate within the limits."""
-    metrics, log = simulate(load_scenario("leave_singular"), figures=False, replay=False)
+    """Issue 7's target: from the singular start the supervisor first approaches q_d in joint
+    space (a `singular_start` event at t = 0, then its release), and the tasks take over from
+    there: both levels within 1 mm of their targets from t = 3 s on, with the applied torque
+    and its rate within the limits."""
+    metrics, log = simulate(
+        load_scenario("leave_singular"), duration=3.5, figures=False, replay=False
+    )
     after = log["t"] >= 3.0
     assert metrics["limits"]["peak_applied_ratio"] <= 1.0
     assert metrics["limits"]["peak_rate_Nm_per_ms"] <= 1.0 + 1e-9
-    assert float(np.linalg.norm(log["error_level_1"][after], axis=1).max()) <= 1e-3
+    kinds = [e["kind"] for e in metrics["safety"]["events"]]
+    assert kinds == ["singular_start", "release"] and metrics["safety"]["events"][0]["t"] == 0.0
+    for level in (1, 2):
+        error = np.linalg.norm(log[f"error_level_{level}"][after], axis=1)
+        assert float(error.max()) <= 1e-3

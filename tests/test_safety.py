@@ -404,3 +404,26 @@ def test_a_joint_at_1e6_rad_is_a_clean_failure():
     assert (
         "\n" not in str(info.value) and "q_initial" in str(info.value) or "t =" in str(info.value)
     )
+
+
+def test_supervise_approach_mode_hands_over_near_q_d_or_falls_back_on_a_push():
+    """Mode APPROACH (a singular start) keeps the joint impedance toward q_d while the arm is
+    far from it, hands back to the tasks once every joint is within the tolerance and the
+    estimate is calm, and becomes the ordinary fallback (holding where the arm is) on a push."""
+    from drake_prioctl.systems.safety import _HOLD, _MODE, APPROACH, FALLBACK, TASKS, supervise
+
+    n = 7
+    q_d = np.linspace(0.1, 0.7, n)
+    memory = np.zeros(_HOLD + n)
+    memory[_MODE], memory[_HOLD:] = APPROACH, q_d
+    args = dict(h=1e-3, engage=0.25, release=0.1, dwell=0.0, blend=0.05)
+    calm = np.zeros(n)
+    far = supervise(memory, q_d - 0.5, calm, calm, 0.0, **args)
+    assert far[_MODE] == APPROACH
+    near = supervise(memory, q_d - 0.05, calm, calm, 0.0, **args)
+    assert near[_MODE] == TASKS
+    ratio = calm.copy()
+    ratio[3] = 0.3
+    pushed = supervise(memory, q_d - 0.5, ratio, ratio, 0.2, **args)
+    assert pushed[_MODE] == FALLBACK
+    np.testing.assert_array_equal(pushed[_HOLD:], q_d - 0.5)

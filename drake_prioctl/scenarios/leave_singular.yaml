@@ -1,9 +1,9 @@
 # Safety layer, leaving a singular start: Case III's tasks and null space, started at the
 # stretched (kinematically singular) q = 0 with the targets of the paper's q_d — the flange and
 # the wrist where they are at q_d, 0.96 m and 0.54 m away — and the null space toward q_d. Both
-# levels start singular (reported); every torque stays within the limits and the rate limit, and
-# the joint-limit guard keeps joint 6, which the tasks drive toward its limit, off it. Issue 7
-# asks for convergence to 1 mm within 3 s: not reached yet (see the README's safety section).
+# levels start singular (reported), so the supervisor first approaches q_d in joint space and
+# hands over to the tasks near it (README, the safety layer): converged to 3e-9 m from 3 s on,
+# every torque within the limits and the rate limit.
 name: leave_singular
 description: "Case III leaving the stretched q = 0 for the paper's q_d: singular start, torques within limits"
 robot: lwr4plus

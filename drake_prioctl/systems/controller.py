@@ -226,9 +226,10 @@ class TaskHierarchy(LeafSystem):
         if self._sigma["sigma_start"] > 0.0:
             self._check_structural_rank(plant, q_reference, method)
         self._sigma["blocks"] = tuple(tuple(t.dim for t in level) for level in self._levels)
-        self._columns = prioritize(
-            M, jacobians, method=method, damping=self._damping, **self._sigma
-        ).columns
+        reference = prioritize(M, jacobians, method=method, damping=self._damping, **self._sigma)
+        self._columns = reference.columns
+        #: Each task level's relative σ_min at `q_reference` (1.0 when not measured).
+        self.reference_sigma = tuple(float(level.sigma) for level in reference.levels[:-1])
         self._dynamics_input = self.DeclareAbstractInputPort(
             "arm_dynamics", AbstractValue.Make(None)
         )

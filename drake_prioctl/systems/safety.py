@@ -204,6 +204,8 @@ class TorqueLimiter(LeafSystem):
 # The supervisor's discrete state, by slot: mode (0 tasks, 1 fallback), β (blend, 0 → 1),
 # calm time [s], then the last engagement: time, joint, value; then q_hold (nv).
 _MODE, _BLEND, _CALM, _T, _JOINT, _VALUE, _HOLD = range(7)
+#: The supervisor's modes: the tasks run, the §5.4 fallback, the approach from a singular start.
+TASKS, FALLBACK, APPROACH = 0.0, 1.0, 2.0
 
 
 def supervise(
@@ -217,6 +219,7 @@ def supervise(
     release: float,
     dwell: float,
     blend: float,
+    approach_tolerance: float = 0.1,
 ) -> np.ndarray:
     """One tick of the §5.4 supervisor: the next discrete state from this one (pure).
 
@@ -224,13 +227,23 @@ def supervise(
     holding the configuration q of this tick; the fallback is left once every joint has stayed
     below `release` for `dwell` seconds. β moves toward the mode at 1/`blend` per second, so
     the hand-over both ways is a ramp, not a jump.
+
+    Mode APPROACH (2) is the start from a singular configuration: the same full-joint impedance,
+    toward the held q_d instead of a q where it engaged, left once every joint is within
+    `approach_tolerance` [rad] of it and the estimate has been calm for `dwell`; a push past
+    `engage` during it switches to the ordinary fallback.
     """
     m = memory.copy()
-    if m[_MODE] < 0.5:
+    if m[_MODE] < 0.5 or m[_MODE] > 1.5:
         j = int(np.argmax(ratio))
         if ratio[j] > engage:
             m[_MODE], m[_CALM], m[_T], m[_JOINT], m[_VALUE] = 1.0, 0.0, t, j, residual[j]
             m[_HOLD:] = q
+        elif m[_MODE] > 1.5:  # the approach from a singular start (APPROACH)
+            m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
+            near = float(np.max(np.abs(q - m[_HOLD:]))) < approach_tolerance
+            if near and m[_CALM] >= dwell - 1e-12:
+                m[_MODE], m[_CALM] = 0.0, 0.0
     else:
         m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
         if m[_CALM] >= dwell - 1e-12:
@@ -286,6 +299,16 @@ class SafetySupervisor(LeafSystem):
 
     `safety_state_estimated` is [mode, β, time, joint, value] of the last engagement.
 
+    A singular start (`start_toward`, given by the builder when a task level is singular at
+    q_initial): the tasks cannot choose a branch there — the healthy directions of a stretched
+    arm drive the light distal joints, which can take the arm onto another solution (measured:
+    from q = 0 joint 6 went toward −120° while q_d has +60°, 0.18 m off for good). So the
+    supervisor starts in mode APPROACH, β = 1: the same compliant impedance K (q_d − q) − B q̇
+    through all joints (its spring saturated at ±`approach_step`), toward q_d — which solves the
+    tasks — and hands back to them once the arm
+    is within `approach_tolerance` of q_d, through the same blend (`supervise`). Its event is
+    {kind: "singular_start", joint: null, value: the smallest relative σ at q_initial}.
+
     Args:
         num_velocities: nv (= nq for the arm).
         effort: τ_max per joint [Nm], (nv,).
@@ -295,6 +318,12 @@ class SafetySupervisor(LeafSystem):
         stiffness: K per joint [Nm/rad], (nv,).
         damping: B [Nm s/rad].
         time_step: the controller period [s].
+        start_toward: q_d [rad], (nv,), to start in mode APPROACH (a singular start), or None.
+        start_sigma: the smallest relative σ of a level at q_initial (reported in the event).
+        approach_tolerance: how near q_d the approach hands back to the tasks [rad].
+        approach_step: the approach's spring acts on q_d − q clipped to ± this [rad], so the
+            arm moves toward q_d at about K·step/B instead of swinging past it (from q = 0,
+            the unclipped spring took joint 4 to its limit).
         position_limits: (lower, upper) [rad], (nv,) each, or None. With them, a joint at its
             limit whose residual is the limit's reaction (`limit_reaction`, within
             LIMIT_TOLERANCE)
@@ -315,6 +344,10 @@ class SafetySupervisor(LeafSystem):
         damping: float,
         time_step: float,
         position_limits=None,
+        start_toward=None,
+        start_sigma: float = 0.0,
+        approach_tolerance: float = 0.1,
+        approach_step: float = 0.2,
     ):
         super().__init__()
         n = int(num_velocities)
@@ -325,12 +358,24 @@ class SafetySupervisor(LeafSystem):
         self._effort = np.broadcast_to(np.asarray(effort, dtype=float), (n,)).copy()
         self._K = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,)).copy()
         self._B = float(damping)
+        self._approach_step = float(approach_step)
         self._h = float(time_step)
-        self._args = dict(engage=engage, release=release, dwell=dwell, blend=blend)
+        self._args = dict(
+            engage=engage,
+            release=release,
+            dwell=dwell,
+            blend=blend,
+            approach_tolerance=float(approach_tolerance),
+        )
         self.effort = self._effort
         self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
         self._residual = self.DeclareVectorInputPort("external_generalized_force_estimated", n)
-        self._memory = self.DeclareDiscreteState(_HOLD + n)
+        initial = np.zeros(_HOLD + n)
+        if start_toward is not None:  # a singular start: approach q_d in joint space first
+            initial[_MODE], initial[_BLEND], initial[_JOINT] = APPROACH, 1.0, -1.0
+            initial[_VALUE] = float(start_sigma)
+            initial[_HOLD:] = np.asarray(start_toward, dtype=float).reshape(n)
+        self._memory = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
         memory_ticket = {self.discrete_state_ticket(self._memory)}
         self.DeclareVectorOutputPort(
@@ -360,7 +405,10 @@ class SafetySupervisor(LeafSystem):
             output.SetFromVector(np.zeros(n))
             return
         q, v = x[:n], x[n:]
-        output.SetFromVector(m[_BLEND] * (self._K * (m[_HOLD:] - q) - self._B * v))
+        error = m[_HOLD:] - q
+        if m[_MODE] > 1.5:  # APPROACH: a saturated spring, so the arm does not swing past q_d
+            error = np.clip(error, -self._approach_step, self._approach_step)
+        output.SetFromVector(m[_BLEND] * (self._K * error - self._B * v))
 
     def _calc_state(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(
