@@ -63,3 +63,21 @@ def test_uncovered_is_zero_when_healthy_and_free_of_the_healthy_directions_when_
     for level in singular.levels:
         moved = level.Lambda @ (level.Jbar_Minv @ lost)
         assert np.linalg.norm(moved) < 5e-5 * np.linalg.norm(tau)
+
+
+def test_protect_levels_keeps_strict_priority_and_is_identity_when_healthy():
+    """protect_levels removes a torque's effect on the levels above (J̄_1 M⁻¹ τ' = 0 for any τ),
+    and leaves a lower level's or the null space's torque unchanged when every level is healthy
+    (eq 14 already holds), over random stacks."""
+    from drake_prioctl.hierarchy import prioritize, protect_levels
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        B = rng.standard_normal((7, 7))
+        M = B @ B.T + 7 * np.eye(7)
+        h = prioritize(M, [rng.standard_normal((3, 7)), rng.standard_normal((2, 7))])
+        tau = rng.standard_normal(7)
+        protected = protect_levels(h, tau, 1)
+        assert np.abs(h.levels[0].Jbar_Minv @ protected).max() < 1e-10 * np.abs(tau).max()
+        lower = h.levels[2].Jbar.T @ rng.standard_normal(2)  # a null-space torque
+        np.testing.assert_allclose(protect_levels(h, lower, 2), lower, atol=1e-10)

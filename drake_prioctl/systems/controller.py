@@ -23,7 +23,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.hierarchy import Hierarchy, prioritize, uncovered
+from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, uncovered
 from drake_prioctl.systems.joint_limits import limit_torque_of
 from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import TaskKinematics
@@ -341,6 +341,11 @@ def saturated_command(
     return bounded(kd * (v_d - xdot), max_acceleration)
 
 
+def _any_singular(snapshot) -> bool:
+    """Whether the singularity handling acts on some task level this tick."""
+    return any(level.singular_damping is not None for level in snapshot.hierarchy.levels[:-1])
+
+
 class TaskLevelController(LeafSystem):
     """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r + f_f,i] (eqs 19, 23–25).
 
@@ -526,6 +531,8 @@ class TaskLevelController(LeafSystem):
         if level.singular_damping is not None and self._singular_damping > 0.0:
             f -= self._singular_damping * (level.singular_damping @ snapshot.xdot_bar[self._level])
         tau = level.Jbar.T @ f
+        if self._level > 0 and _any_singular(snapshot):
+            tau = protect_levels(snapshot.hierarchy, tau, self._level)  # strict priority
         if self._torque_limit is None:
             return tau
         dyn = snapshot.dynamics
@@ -656,10 +663,12 @@ class NullSpaceImpedance(LeafSystem):
             joint = joint + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
         f = Z @ joint - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
-        if any(level.singular_damping is not None for level in snapshot.hierarchy.levels[:-1]):
+        if _any_singular(snapshot):
             # Directions a singular level gave up are in no level (`uncovered`): the same
             # joint impedance holds them, instead of leaving them free.
             tau = tau + uncovered(snapshot.hierarchy, joint + dyn.Cv - self.damping * dyn.v)
+            # Strict priority over every task level, which the damped basis alone no longer keeps.
+            tau = protect_levels(snapshot.hierarchy, tau, len(snapshot.hierarchy.levels) - 1)
         if self._torque_limit is None:
             return tau
         return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
