@@ -298,7 +298,7 @@ def add_controller(
             )
     elif force_levels:
         raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
-    command = add_limiter(builder, sim_plant, s, systems, len(levels), state)
+    command = add_limiter(builder, sim_plant, s, systems, len(levels), state, effort)
     connect_actuation(builder, sim_plant, s, systems, command)
     if s.hierarchy.singular_start > 0:
         monitor = builder.AddNamedSystem(
@@ -330,7 +330,6 @@ def add_selected_controller(
     s = resolved(scenario)
     if s.controller == "prioritized":
         return add_controller(builder, plant, s)
-    check_joint_limits(plant, s)
     return add_baseline(builder, plant, s)
 
 
@@ -371,6 +370,7 @@ def add_baseline(
     """
     s = resolved(scenario)
     model = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    check_joint_limits(model, s)
     levels = make_tasks(model, s)
     refuse_force_tasks(s.controller, levels)
     controller = builder.AddNamedSystem("controller", make_baseline(model, s, levels))
@@ -505,12 +505,14 @@ def add_limiter(
     systems: dict,
     num_levels: int,
     state: OutputPort,
+    effort: np.ndarray,
 ) -> OutputPort:
     """The torque limiter ("limiter") between the controller's terms and the motors; returns
     the command port that `connect_actuation` sends to the plant (`plant`, the simulated robot).
 
     Its base is the gravity–Coriolis compensation (plus the §5.4 fallback of `add_supervisor`,
-    which reads the measured `state`), its shed-able terms the levels and then the null space.
+    which reads the measured `state`), its shed-able terms the levels and then the null space;
+    `effort` is the controller's `effort_limits`.
     Its rate limit refers to the torque the plant applied over the last step, the plant's net
     actuation. With `limits.enabled: false` the plain sum is the command.
     """
@@ -518,7 +520,6 @@ def add_limiter(
     if not s.limits.enabled:
         return total.get_output_port()
     n = plant.num_velocities()
-    effort = effort_limits(plant, s)
     limiter = builder.AddNamedSystem(
         "limiter",
         TorqueLimiter(

@@ -6,7 +6,7 @@ import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_prioctl.baselines.impedance import CartesianImpedanceController
-from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics, robot_plant
+from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.baselines.monitor import TaskErrorMonitor
 from drake_prioctl.baselines.operational_space import OperationalSpaceController
 from drake_prioctl.builder import build_scenario, make_baseline, make_tasks
@@ -14,6 +14,7 @@ from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import PAPER_Q
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario, resolved
+from drake_prioctl.scene import make_model_plant
 
 KP, KD, K_NULL, D_NULL = 900.0, 60.0, 30.0, 6.0  # case3's gains
 
@@ -22,7 +23,7 @@ KP, KD, K_NULL, D_NULL = 900.0, 60.0, 30.0, 6.0  # case3's gains
 def case3():
     """Case III's tasks on a robot-only plant, a moving state x and the hand-computed terms."""
     scenario = resolved(load_scenario("case3"))
-    plant, scene_graph = robot_plant("lwr4plus")  # held while the fixture lives
+    plant = make_model_plant(robot="lwr4plus", time_step=0.0)
     levels = make_tasks(plant, scenario)
     rng = np.random.default_rng(7)
     q = np.asarray(PAPER_Q) + 0.1 * rng.standard_normal(7)

@@ -1,31 +1,12 @@
 """Joint PD plus inverse dynamics toward q_d (`joint_pd_id`): Drake's InverseDynamicsController."""
 
 import numpy as np
-from pydrake.geometry import SceneGraph
-from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_prioctl.baselines.common import joint_gains
-from drake_prioctl.models import add_robot, get_robot
-from drake_prioctl.scene import ToolConfig, add_tool
-
-
-def robot_plant(robot: str, tool: ToolConfig | None = None) -> tuple[MultibodyPlant, SceneGraph]:
-    """A continuous, contact-free plant of the robot (and its tool, whose mass it carries).
-
-    Its geometry is registered with a SceneGraph of its own that nothing connects to: the plant
-    only serves the inverse dynamics. Keep the SceneGraph alive as long as the plant.
-    """
-    plant = MultibodyPlant(0.0)
-    scene_graph = SceneGraph()
-    plant.RegisterAsSourceForSceneGraph(scene_graph)
-    instance = add_robot(plant, robot)
-    if tool is not None and tool.enabled:
-        add_tool(plant, plant.GetFrameByName(get_robot(robot).flange_frame, instance), tool)
-    plant.Finalize()
-    return plant, scene_graph
+from drake_prioctl.scene import ToolConfig, make_model_plant
 
 
 class JointPdInverseDynamics(Diagram):
@@ -54,7 +35,9 @@ class JointPdInverseDynamics(Diagram):
 
     def __init__(self, *, robot: str, tool: ToolConfig | None, q_desired, kp, kd):
         super().__init__()
-        plant, self._scene_graph = robot_plant(robot, tool)
+        # A continuous, contact-free plant of the robot (and its tool, whose mass it carries):
+        # the controller's nominal model, used only for the inverse dynamics.
+        plant = make_model_plant(robot=robot, time_step=0.0, tool=tool)
         n = plant.num_velocities()
         q_desired = np.asarray(q_desired, dtype=float).reshape(-1)
         self.kp = joint_gains("levels[0].tasks[*].kp", kp, n)
