@@ -522,16 +522,21 @@ def _lambda_singular(Linv, J, M_inv, start, end):
     if tr_raw <= 0.0 or not np.isfinite(Linv).all():
         k = Linv.shape[0]
         return np.zeros((k, k)), 0.0, np.zeros((k, k)), True
-    top = float(np.linalg.eigvalsh(Linv).max()) if J is None else None
-    if top is None:
-        top = float(np.linalg.eigvalsh(_dot(_dot(J, M_inv), J.T)).max())
     lam, U = np.linalg.eigh(Linv)
+    top = (
+        float(lam.max())
+        if J is None
+        else float(np.linalg.eigvalsh(_dot(_dot(J, M_inv), J.T)).max())
+    )
     sig = np.sqrt(np.clip(lam, 0.0, None) / top)
     w = singular_weights(sig, start, end)
     inv_lam = np.divide(w, lam, out=np.zeros_like(lam), where=w > 0.0)
     Lam = _dot(U * inv_lam, U.T)
-    D = _dot(U * ((1.0 - w) / top), U.T)
-    return Lam, float(sig.min()), D, bool((w < 1.0).any())
+    singular = bool((w < 1.0).any())
+    # D is exactly 0 when every weight is 1 (the bound was merely loose): None then, so the
+    # controllers' singular-only terms (`protect_levels`, `uncovered`) run only when it acts.
+    D = _dot(U * ((1.0 - w) / top), U.T) if singular else None
+    return Lam, float(sig.min()), D, singular
 
 
 def _lambda(Linv, J, M_inv, level, damping, rank_tol):

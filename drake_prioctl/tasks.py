@@ -17,6 +17,7 @@ from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceInde
 from pydrake.systems.framework import Context
 
 from drake_prioctl.errors import ConfigError
+from drake_prioctl.hierarchy import singular_weights
 
 _AXES = "xyz"
 
@@ -393,8 +394,7 @@ class ForceTask:
         and |f_d|: how far K_fd has moved from `kd` to `kd_contact`."""
         f = float(np.linalg.norm(self.measured(force_W)))
         top = max(float(np.linalg.norm(self.target[self.rows])), 2.0 * self.contact_threshold)
-        u = min(max((f - self.contact_threshold) / (top - self.contact_threshold), 0.0), 1.0)
-        return u * u * (3.0 - 2.0 * u)
+        return float(singular_weights(f, top, self.contact_threshold))  # the same C¹ smoothstep
 
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray, force_W, integral) -> np.ndarray:
         """ẍ_cf of eq 23 without the observer term, (k,); K_fd blends from `kd` to `kd_contact`

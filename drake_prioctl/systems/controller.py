@@ -658,15 +658,15 @@ class NullSpaceImpedance(LeafSystem):
             return self.stiffness * q_tilde - self.damping * dyn.v
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
-        joint = self.stiffness * q_tilde - dyn.Cv
+        spring = self.stiffness * q_tilde
         if self._joint_limits is not None:
-            joint = joint + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
-        f = Z @ joint - self.damping * (null.Jbar @ dyn.v)
+            spring = spring + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
+        f = Z @ (spring - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
         if _any_singular(snapshot):
             # Directions a singular level gave up are in no level (`uncovered`): the same
             # joint impedance holds them, instead of leaving them free.
-            tau = tau + uncovered(snapshot.hierarchy, joint + dyn.Cv - self.damping * dyn.v)
+            tau = tau + uncovered(snapshot.hierarchy, spring - self.damping * dyn.v)
             # Strict priority over every task level, which the damped basis alone no longer keeps.
             tau = protect_levels(snapshot.hierarchy, tau, len(snapshot.hierarchy.levels) - 1)
         if self._torque_limit is None:

@@ -234,20 +234,15 @@ def supervise(
     `engage` during it switches to the ordinary fallback.
     """
     m = memory.copy()
-    if m[_MODE] < 0.5 or m[_MODE] > 1.5:
-        j = int(np.argmax(ratio))
-        if ratio[j] > engage:
-            m[_MODE], m[_CALM], m[_T], m[_JOINT], m[_VALUE] = 1.0, 0.0, t, j, residual[j]
-            m[_HOLD:] = q
-        elif m[_MODE] > 1.5:  # the approach from a singular start (APPROACH)
-            m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
-            near = float(np.max(np.abs(q - m[_HOLD:]))) < approach_tolerance
-            if near and m[_CALM] >= dwell - 1e-12:
-                m[_MODE], m[_CALM] = 0.0, 0.0
-    else:
+    j = int(np.argmax(ratio))
+    if m[_MODE] != FALLBACK and ratio[j] > engage:
+        m[_MODE], m[_CALM], m[_T], m[_JOINT], m[_VALUE] = FALLBACK, 0.0, t, j, residual[j]
+        m[_HOLD:] = q
+    elif m[_MODE] != TASKS:  # FALLBACK, or the APPROACH from a singular start
         m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
-        if m[_CALM] >= dwell - 1e-12:
-            m[_MODE], m[_CALM] = 0.0, 0.0
+        near = m[_MODE] == FALLBACK or float(np.max(np.abs(q - m[_HOLD:]))) < approach_tolerance
+        if near and m[_CALM] >= dwell - 1e-12:
+            m[_MODE], m[_CALM] = TASKS, 0.0
     step = h / blend if blend > 0.0 else 1.0
     m[_BLEND] = float(np.clip(m[_BLEND] + (step if m[_MODE] > 0.5 else -step), 0.0, 1.0))
     return m
@@ -463,11 +458,7 @@ def closed_events(before: np.ndarray, after: np.ndarray, t: float) -> list[dict]
 def event_list(closed, memory: np.ndarray, t: float) -> list[dict]:
     """Every event so far, by start time: the `closed` ones and those still open at time `t`
     (their `end` is `t`)."""
-    m = memory.reshape(-1, 3)
-    still = [
-        {"level": int(k) + 1, "start": float(m[k, 1]), "end": float(t), "min_sigma": float(m[k, 2])}
-        for k in np.flatnonzero(m[:, 0] > 0.5)
-    ]
+    still = closed_events(memory, np.zeros_like(memory), t)  # every open event, ending at t
     return sorted([*closed, *still], key=lambda e: (e["start"], e["level"]))
 
 
