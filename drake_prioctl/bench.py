@@ -75,14 +75,12 @@ def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
     return diagram, plant
 
 
-def _timed_run(diagram, plant, q0, duration: float, monitor=None) -> float:
+def _timed_run(diagram, plant, q0, duration: float) -> float:
     """CPU seconds of one run of `diagram` from rest at q0."""
     simulator = Simulator(diagram)
     ctx = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     plant.SetPositions(ctx, q0)
     plant.SetVelocities(ctx, np.zeros(plant.num_velocities()))
-    if monitor is not None:
-        simulator.set_monitor(monitor)
     simulator.Initialize()
     t0 = time.process_time()
     simulator.AdvanceTo(duration)

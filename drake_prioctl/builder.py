@@ -22,7 +22,7 @@ from drake_prioctl.baselines.monitor import TaskErrorMonitor
 from drake_prioctl.baselines.operational_space import OperationalSpaceController
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.models import get_robot
-from drake_prioctl.robot_errors import per_joint
+from drake_prioctl.robot_errors import friction_arrays
 from drake_prioctl.scenarios import Scenario, finite_array, resolved
 from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, add_scene, make_model_plant
 from drake_prioctl.systems.controller import (
@@ -669,8 +669,7 @@ def add_joint_friction(
     """
     f = s.robot_errors.friction
     n = plant.num_velocities()
-    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
-    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    _, coulomb, static = friction_arrays(f, n)
     if not np.any(coulomb) and not np.any(static):
         return
     context = plant.CreateDefaultContext()

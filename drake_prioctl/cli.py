@@ -135,7 +135,7 @@ def scenario_folder(name: str, robot: str | None, assignments: list[str]) -> Pat
     return Path("out") / folder
 
 
-def _run_one(scenario, out: Path, compensate, args):
+def _run_one(scenario, out: Path, compensate, args, controller: str | None = None):
     from drake_prioctl.run import simulate
 
     progress = Progress()
@@ -145,6 +145,7 @@ def _run_one(scenario, out: Path, compensate, args):
             out_dir=out,
             compensate=compensate,
             duration=args.duration,
+            controller=controller,
             live=args.meshcat,
             progress=progress,
             overrides=args.set,
@@ -213,8 +214,7 @@ def compare_controllers(scenario, names: list[str], out: Path, args) -> int:
         prepare_output(out / name)
     runs = {}
     for name in names:
-        scenario.controller = name
-        runs[name] = _run_one(scenario, str(out / name), None, args)
+        runs[name] = _run_one(scenario, out / name, None, args, controller=name)
         print(_summary(runs[name][0]))
     reference = "prioritized" if "prioritized" in names else names[0]
     table = controller_table({n: m for n, (m, _) in runs.items()}, reference)
@@ -391,7 +391,6 @@ def cmd_bench(args) -> int:
 
 
 def _machine() -> str:
-    import os
     import platform
 
     return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"

@@ -64,12 +64,11 @@ def plot_controllers(runs: dict[str, tuple[dict, dict]], path) -> None:
     the legends outside the data like every figure of figures.py."""
     from drake_prioctl import figures
 
-    first = next(iter(runs.values()))[0]
+    first, first_log = next(iter(runs.values()))
     columns = figures._task_columns(first)
     fig, axes = figures._new_figure(len(columns), 1, 2.4 * len(columns) + 0.8, sharex=True)
-    t_all = next(iter(runs.values()))[1]["t"]
+    within = (first_log["t"][0], first_log["t"][-1])
     for ax, (task, cols) in zip(axes[:, 0], columns, strict=True):
-        within = (t_all[0], t_all[-1])
         figures._shade(ax, figures._intervals(first), label=ax is axes[0, 0], within=within)
         scale, unit = DISPLAY_UNITS[task["units"]]
         for name, (_, log) in runs.items():

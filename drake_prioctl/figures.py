@@ -56,7 +56,7 @@ def _shade(ax, intervals, label: bool, within: tuple[float, float]) -> None:
         middle = 0.5 * (iv["start"] + iv["end"])
         if label and within[0] <= middle <= within[1]:
             ax.text(
-                0.5 * (iv["start"] + iv["end"]),
+                middle,
                 1.02,
                 iv["label"],
                 transform=ax.get_xaxis_transform(),

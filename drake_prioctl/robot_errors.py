@@ -144,12 +144,20 @@ def validate_robot_errors(errors: RobotErrorsConfig, links: tuple[str, ...], n: 
         raise ConfigError("robot_errors.payload.com", p.com, "3 finite numbers [m]")
     _positive("robot_errors.payload.radius", p.radius)
     f = errors.friction
-    per_joint("robot_errors.friction.viscous", f.viscous, n, 0.0)
-    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
-    per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    friction_arrays(f, n)
     _positive("robot_errors.friction.stribeck_velocity", f.stribeck_velocity)
     _positive("robot_errors.friction.smoothing_velocity", f.smoothing_velocity)
     per_joint("robot_errors.rotor_inertia_scale", errors.rotor_inertia_scale, n, 1.0, 1e-9)
+
+
+def friction_arrays(friction, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(viscous, coulomb, static) per joint, (n,) each, of a FrictionConfig; the static
+    (breakaway) friction defaults to the Coulomb one. Raises a ConfigError naming the field."""
+    f = friction
+    viscous = per_joint("robot_errors.friction.viscous", f.viscous, n, 0.0)
+    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
+    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    return viscous, coulomb, static
 
 
 def has_robot_errors(errors: RobotErrorsConfig | None) -> bool:

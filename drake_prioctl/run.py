@@ -15,7 +15,7 @@ from pydrake.systems.framework import EventStatus
 from drake_prioctl.builder import BuiltScenario, build_scenario
 from drake_prioctl.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.errors import ConfigError, SimulationDiverged
-from drake_prioctl.robot_errors import per_joint
+from drake_prioctl.robot_errors import friction_arrays, per_joint
 from drake_prioctl.scenarios import Scenario, resolved
 
 
@@ -272,10 +272,8 @@ def push_intervals(built: BuiltScenario) -> list[dict]:
 def stick_band(s: Scenario) -> float:
     """max_i τ_s,i / K_i [rad]: how far from q_d the joint friction can hold a joint at rest
     against the null-space stiffness (0 without friction)."""
-    f = s.robot_errors.friction
     n = len(s.q_initial)
-    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
-    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    _, coulomb, static = friction_arrays(s.robot_errors.friction, n)
     stiffness = per_joint("nullspace.stiffness", s.nullspace.stiffness, n, 1.0, 1e-12)
     return float(np.max(np.maximum(static, coulomb) / stiffness))
 
@@ -290,8 +288,8 @@ def compute_metrics(
 ) -> dict:
     """The metrics of a run (see README): tasks, observer, null space, priority audit, speed.
 
-    `singularity_events` are the SingularityMonitor's (its output port at the end of the run);
-    None rebuilds them from the logged σ (see `safety_metrics`)."""
+    `singularity_events` are the SingularityMonitor's (its output port at the end of the run;
+    None: no monitor)."""
     s = built.scenario
     t = log["t"]
     if t.size == 0:  # failed before the first tick was logged
@@ -304,9 +302,9 @@ def compute_metrics(
         "observer": bool(s.observer.compensate) and s.controller == "prioritized",
         "observer_gain": s.observer.gain,
         "observer_discretisation": s.observer.discretisation,
-        "duration_s": float(t[-1]) if t.size else 0.0,
+        "duration_s": float(t[-1]),
         "wall_s": wall_s,
-        "real_time_factor": (float(t[-1]) / wall_s) if wall_s > 0 and t.size else 0.0,
+        "real_time_factor": float(t[-1]) / wall_s if wall_s > 0 else 0.0,
         "controller_tick_us_median": float(np.median(tick_s) * 1e6) if tick_s else 0.0,
         "tasks": [],
     }
@@ -334,19 +332,18 @@ def compute_metrics(
             "rms_error": float(np.sqrt(np.mean(est**2))),
             "peak_true": float(np.linalg.norm(log["tau_true"], axis=1).max()),
         }
-        if t.size:
-            contact = log.get("contact", np.zeros_like(log["v"]))
-            d = model_disturbance(
-                built.systems["model_plant"],
-                log["q"],
-                log["v"],
-                log["tau_applied"],
-                contact,
-                s.time_step,
-            )
-            metrics["observer_estimate"].update(
-                split_residual_error(log["r"], log["tau_true"], d, s.observer.gain, s.time_step)
-            )
+        contact = log.get("contact", np.zeros_like(log["v"]))
+        d = model_disturbance(
+            built.systems["model_plant"],
+            log["q"],
+            log["v"],
+            log["tau_applied"],
+            contact,
+            s.time_step,
+        )
+        metrics["observer_estimate"].update(
+            split_residual_error(log["r"], log["tau_true"], d, s.observer.gain, s.time_step)
+        )
         if "r_tared" in log:  # the tared estimate against the pushes, after the tare window
             after = t >= s.observer.tare_duration
             tared = np.linalg.norm(log["r_tared"] - log["tau_true"], axis=1)[after]
@@ -407,8 +404,8 @@ def safety_metrics(
 ) -> dict:
     """The `limits`, `singularity` and `safety` sections of metrics.json (see the README).
 
-    The singularity events are the SingularityMonitor's port when given; else (a log read
-    back from log.npz) they are rebuilt from the logged σ with the same threshold."""
+    The singularity events are the SingularityMonitor's port (None: no monitor, no events).
+    Called by `compute_metrics` after its empty-log return, so the log has ticks."""
     s = built.scenario
     t = log["t"]
     effort = effort_of(built)
@@ -428,24 +425,13 @@ def safety_metrics(
     rate = np.abs(np.diff(held, axis=0)) / (np.diff(tt)[:, None] * 1e3) if tt.size > 1 else []
     out["limits"] = {
         "effort_Nm": [float(x) for x in effort],
-        "peak_demand_ratio": float(np.max(np.abs(demand) / effort)) if t.size else 0.0,
-        "peak_applied_ratio": float(np.max(np.abs(applied) / effort)) if t.size else 0.0,
+        "peak_demand_ratio": float(np.max(np.abs(demand) / effort)),
+        "peak_applied_ratio": float(np.max(np.abs(applied) / effort)),
         "peak_rate_Nm_per_ms": float(np.max(rate)) if len(rate) else 0.0,
-        "saturated_fraction": float(np.mean(limited)) if t.size else 0.0,
+        "saturated_fraction": float(np.mean(limited)),
     }
     sigma = log["sigma"]
-    events = list(singularity_events) if singularity_events is not None else []
-    if singularity_events is None and sigma.size and s.hierarchy.singular_start > 0:
-        for level in range(sigma.shape[1]):
-            for a, b in intervals_of(sigma[:, level] < s.hierarchy.singular_start):
-                events.append(
-                    {
-                        "level": level + 1,
-                        "start": float(t[a]),
-                        "end": float(t[b]),
-                        "min_sigma": float(sigma[a : b + 1, level].min()),
-                    }
-                )
+    events = list(singularity_events or [])
     out["singularity"] = {
         "threshold": s.hierarchy.singular_start,
         "events": sorted(events, key=lambda e: e["start"]),
@@ -455,7 +441,6 @@ def safety_metrics(
     safety_events, fallback_s = [], 0.0
     if state.size:
         mode = state[:, 0] > 0.5
-        h = s.time_step
         fallback_s = float(np.count_nonzero(mode) * h)
         ratio = np.abs(log["r"]) / effort
         for a, b in intervals_of(mode):

@@ -35,6 +35,7 @@ from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import add_robot, get_robot, make_parser, models_dir
 from drake_prioctl.robot_errors import (
     RobotErrorsConfig,
+    friction_arrays,
     has_robot_errors,
     per_joint,
     perturbed_sdf,
@@ -220,7 +221,7 @@ def add_true_robot(
     else:
         instance = add_robot(plant, robot)
     n = len(model.joints)
-    viscous = per_joint("robot_errors.friction.viscous", errors.friction.viscous, n, 0.0)
+    viscous, _, _ = friction_arrays(errors.friction, n)
     rotor = per_joint("robot_errors.rotor_inertia_scale", errors.rotor_inertia_scale, n, 1.0, 1e-9)
     for i, name in enumerate(model.joints):
         joint = plant.GetJointByName(name, instance)

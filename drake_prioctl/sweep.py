@@ -54,7 +54,9 @@ class Sweep:
         self.controllers = controllers
         self.duration = duration
         self.paths = list(grid)
-        self.tasks = [t.name for level in resolved(scenario).levels for t in level.tasks]
+        #: Each task's kind, by name, in level order.
+        self.kinds = {t.name: t.kind for level in resolved(scenario).levels for t in level.tasks}
+        self.tasks = list(self.kinds)
 
     def columns(self) -> list[str]:
         peaks = [f"{name}.peak_error_during_pushes" for name in self.tasks]
@@ -255,14 +257,17 @@ def run_sweep(
     columns = sweep.columns()
     n_keys = len(sweep.paths) + 1
     done = read_results(path, columns, n_keys)
+    points = sweep.points()
     todo = [
-        (combo, c)
-        for combo, c in sweep.points()
-        if done.get(sweep.key(combo, c), {}).get("status") != "ok"
+        (combo, c) for combo, c in points if done.get(sweep.key(combo, c), {}).get("status") != "ok"
     ]
     rows = dict(done)
-    summary = {"points": len(sweep.points()), "run": len(todo), "skipped": 0, "errors": 0}
-    summary["skipped"] = summary["points"] - len(todo)
+    summary = {
+        "points": len(points),
+        "run": len(todo),
+        "skipped": len(points) - len(todo),
+        "errors": 0,
+    }
     stream = stream or sys.stderr
     wall = 0.0
     if todo:
@@ -310,7 +315,7 @@ def run_sweep(
             if cluster is not None:
                 cluster.close()
     # One row per point, in grid order: earlier error rows replaced by their reruns.
-    order = {sweep.key(combo, c): i for i, (combo, c) in enumerate(sweep.points())}
+    order = {sweep.key(combo, c): i for i, (combo, c) in enumerate(points)}
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns)
         writer.writeheader()
@@ -341,13 +346,9 @@ def write_maps(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
     if len(axes) == 1:
         axes = [axes[0], None]
     labels = [[value_text(v) for v in sweep.grid[a]] if a else [""] for a in axes]
-    units = {t.name: t for level in resolved(sweep.scenario).levels for t in level.tasks}
     written = []
     for name in sweep.tasks:
-        kind = units[name].kind
-        scale, unit = DISPLAY_UNITS[
-            "N" if kind == "force" else "rad" if kind == "orientation" else "m"
-        ]
+        scale, unit = DISPLAY_UNITS[_KIND_UNITS[sweep.kinds[name]]]
         grids = {}
         for c in sweep.controllers:
             grid = np.full((len(labels[0]), len(labels[1])), np.nan)
