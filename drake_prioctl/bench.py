@@ -39,7 +39,7 @@ from drake_prioctl.scenarios import (
     load_scenario,
     resolved,
 )
-from drake_prioctl.scene import add_scene
+from drake_prioctl.scene import add_scene, make_model_plant
 
 IDC_KP = 900.0  # [1/s^2]
 IDC_KD = 60.0  # [1/s]
@@ -64,7 +64,12 @@ def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
     )
     idc = builder.AddNamedSystem(
         "controller",
-        JointPdInverseDynamics(robot=s.robot, tool=s.tool, q_desired=q_hold, kp=IDC_KP, kd=IDC_KD),
+        JointPdInverseDynamics(
+            plant=make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool),
+            q_desired=q_hold,
+            kp=IDC_KP,
+            kd=IDC_KD,
+        ),
     )
     add_pushes(builder, plant, s)
     builder.Connect(plant.get_state_output_port(), idc.GetInputPort("state_estimated"))

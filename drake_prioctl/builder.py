@@ -349,8 +349,7 @@ def make_baseline(plant: MultibodyPlant, scenario: Scenario, levels):
         )
     first = levels[0]
     return JointPdInverseDynamics(
-        robot=s.robot,
-        tool=s.tool,
+        plant=plant,
         q_desired=s.nullspace.q_desired,
         kp=float(np.mean(np.concatenate([t.kp for t in first]))),
         kd=float(np.mean(np.concatenate([t.kd for t in first]))),

@@ -92,9 +92,10 @@ def apply_overrides(scenario, assignments: list[tuple[str, object]]):
     data = yaml_load(data=yaml_dump_typed(scenario))
     for path, value in assignments:
         _set(data, parse_path(path), value, path)
-    check_yaml(_dump(data), Scenario, source="--set", with_lines=False)
+    text = _dump(data)
+    check_yaml(text, Scenario, source="--set", with_lines=False)
     try:
-        return yaml_load_typed(schema=Scenario, data=_dump(data))
+        return yaml_load_typed(schema=Scenario, data=text)
     except Exception as e:  # a value of the wrong type
         paths = ", ".join(p for p, _ in assignments)
         raise ConfigError(

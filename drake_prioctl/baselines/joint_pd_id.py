@@ -1,12 +1,12 @@
 """Joint PD plus inverse dynamics toward q_d (`joint_pd_id`): Drake's InverseDynamicsController."""
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_prioctl.baselines.common import joint_gains
-from drake_prioctl.scene import ToolConfig, make_model_plant
 
 
 class JointPdInverseDynamics(Diagram):
@@ -26,18 +26,15 @@ class JointPdInverseDynamics(Diagram):
         - generalized_force_commanded
 
     Args:
-        robot: the robot's name; its own plant is built here (with the tool when `tool`).
-        tool: the scenario's tool.
+        plant: the controller's nominal model of the robot and tool (`scene.make_model_plant`;
+            contact-free), used only for the inverse dynamics and kept by this diagram.
         q_desired: q_d [rad], (nv,).
         kp: joint K_p [1/s²], scalar or (nv,).
         kd: joint K_d [1/s], scalar or (nv,).
     """
 
-    def __init__(self, *, robot: str, tool: ToolConfig | None, q_desired, kp, kd):
+    def __init__(self, *, plant: MultibodyPlant, q_desired, kp, kd):
         super().__init__()
-        # A continuous, contact-free plant of the robot (and its tool, whose mass it carries):
-        # the controller's nominal model, used only for the inverse dynamics.
-        plant = make_model_plant(robot=robot, time_step=0.0, tool=tool)
         n = plant.num_velocities()
         q_desired = np.asarray(q_desired, dtype=float).reshape(-1)
         self.kp = joint_gains("levels[0].tasks[*].kp", kp, n)

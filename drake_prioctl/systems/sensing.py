@@ -88,7 +88,7 @@ class JointSensing(LeafSystem):
         self._noise = float(noise_std)
         self._differentiate = bool(differentiate)
         self._h = float(time_step)
-        self._a = float(np.exp(-2.0 * np.pi * cutoff_hz * self._h)) if cutoff_hz > 0 else 0.0
+        self._a = filter_pole(cutoff_hz, self._h)
         self._seed = int(seed)
         self._state_input = self.DeclareVectorInputPort("state", 2 * self._n)
         self._measured = self.DeclareDiscreteState(2 * self._n)
@@ -126,6 +126,12 @@ class JointSensing(LeafSystem):
         discrete_state.set_value(self._measured, self.step(measured, x, tick))
 
 
+def filter_pole(cutoff_hz: float, time_step: float) -> float:
+    """a = exp(−2π f h), the pole of the discrete first-order low-pass y(k) = a y(k−1) +
+    (1 − a) u(k) at cutoff f [Hz] and period h [s]; 0 (no filtering) when f is 0."""
+    return float(np.exp(-2.0 * np.pi * cutoff_hz * time_step)) if cutoff_hz > 0 else 0.0
+
+
 def low_pass_filter(*, size: int, cutoff_hz: float, time_step: float, field: str) -> LinearSystem:
     """A discrete first-order low-pass filter y(k) = a y(k−1) + (1 − a) u(k), a = exp(−2π f h).
 
@@ -134,7 +140,7 @@ def low_pass_filter(*, size: int, cutoff_hz: float, time_step: float, field: str
     """
     if not (np.isfinite(cutoff_hz) and cutoff_hz > 0):
         raise ConfigError(field, cutoff_hz, "a positive cutoff [Hz]")
-    a = float(np.exp(-2.0 * np.pi * cutoff_hz * time_step))
+    a = filter_pole(cutoff_hz, time_step)
     eye = np.eye(size)
     return LinearSystem(a * eye, (1.0 - a) * eye, a * eye, (1.0 - a) * eye, time_step)
 

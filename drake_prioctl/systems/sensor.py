@@ -7,6 +7,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 
 from drake_prioctl.errors import ConfigError
+from drake_prioctl.systems.sensing import filter_pole
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -92,7 +93,7 @@ class ForceTorqueSensor(LeafSystem):
         self._noise = float(noise_std)
         self._seed = int(seed)
         self._bias = np.asarray(bias, dtype=float).reshape(3)
-        self._alpha = 1.0 - np.exp(-2.0 * np.pi * cutoff_hz * self._h) if cutoff_hz > 0 else 0.0
+        self._alpha = 1.0 - filter_pole(cutoff_hz, self._h) if cutoff_hz > 0 else 0.0
         n = plant.num_velocities()
         self._state_input = self.DeclareVectorInputPort("state", plant.num_positions() + n)
         self._reaction_input = self.DeclareAbstractInputPort(
