@@ -29,7 +29,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
-from drake_prioctl.builder import BuiltScenario, add_pushes, build_scenario
+from drake_prioctl.builder import BuiltScenario, add_joint_friction, add_pushes, build_scenario
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import (
     LevelConfig,
@@ -59,9 +59,16 @@ def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
     `q_hold`: (diagram, plant). Its model is a contact-free plant of the robot and tool."""
     s = resolved(scenario)
     builder = DiagramBuilder()
+    # The same simulated robot as ours: its robot_errors and joint friction included.
     plant, _, _ = add_scene(
-        builder, robot=s.robot, time_step=s.time_step, environment=s.environment, tool=s.tool
+        builder,
+        robot=s.robot,
+        time_step=s.time_step,
+        environment=s.environment,
+        tool=s.tool,
+        robot_errors=s.robot_errors,
     )
+    add_joint_friction(builder, plant, s, {})
     idc = builder.AddNamedSystem(
         "controller",
         JointPdInverseDynamics(
