@@ -13,6 +13,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from drake_prioctl.builder import BuiltScenario, build_scenario
+from drake_prioctl.conditioning import well_conditioned_errors
 from drake_prioctl.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.errors import ConfigError, SimulationDiverged
 from drake_prioctl.robot_errors import friction_arrays, per_joint
@@ -399,6 +400,68 @@ def intervals_of(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
+def well_conditioned_metrics(
+    built: BuiltScenario,
+    log: dict[str, np.ndarray],
+    events: list[dict],
+    tolerance: float = 1e-3,
+) -> list[dict]:
+    """Per task of every task level with a singularity event: its error along the level's
+    well-conditioned directions (`conditioning.well_conditioned_errors`, with the controller's
+    model at the logged configurations and the level's logged task error).
+
+    Each entry has `peak_after_approach` (the largest from `approach_end_s`, the first push's
+    start — or the end of the run without pushes), `peak_during_pushes`, `final`, and
+    `settled_s`, the time from which it stays within `tolerance` (None: it ends beyond it).
+    Issue 7's promise is that these stay within 1 mm (`tolerance`) while a level is singular.
+    """
+    singular = sorted({int(e["level"]) - 1 for e in events})
+    if not singular or "hierarchy" not in built.systems:
+        return []
+    s = built.scenario
+    t = log["t"]
+    levels = built.systems["hierarchy"].levels
+    errors = well_conditioned_errors(
+        built.systems["model_plant"],
+        levels,
+        log["q"],
+        {k: log[f"error_level_{k + 1}"] for k in singular},
+        s.hierarchy.singular_start,
+        s.hierarchy.singular_end,
+        which=singular,
+    )
+    during = _push_mask(built, t)
+    approach_end = pushes_start(built)
+    after = t >= approach_end
+    out = []
+    for k in singular:
+        start = 0
+        for task in levels[k]:
+            norm = np.linalg.norm(errors[k][:, start : start + task.dim], axis=1)
+            start += task.dim
+            beyond = np.flatnonzero(norm > tolerance)
+            if beyond.size == 0:
+                settled = float(t[0])
+            elif beyond[-1] + 1 < t.size:
+                settled = float(t[beyond[-1] + 1])
+            else:
+                settled = None
+            out.append(
+                {
+                    "level": k + 1,
+                    "task": task.name,
+                    "units": task.units,
+                    "approach_end_s": float(approach_end),
+                    "peak_after_approach": float(norm[after].max()) if after.any() else None,
+                    "peak_during_pushes": float(norm[during].max()) if during.any() else 0.0,
+                    "final": float(norm[-1]),
+                    "tolerance": tolerance,
+                    "settled_s": settled,
+                }
+            )
+    return out
+
+
 def safety_metrics(
     built: BuiltScenario, log: dict[str, np.ndarray], singularity_events: list[dict] | None = None
 ) -> dict:
@@ -436,6 +499,7 @@ def safety_metrics(
         "threshold": s.hierarchy.singular_start,
         "events": sorted(events, key=lambda e: e["start"]),
         "min_relative_sigma": [float(x) for x in sigma.min(axis=0)] if sigma.size else [],
+        "well_conditioned_error": well_conditioned_metrics(built, log, events),
     }
     state = log["safety"]
     safety_events, fallback_s = [], 0.0

@@ -659,14 +659,20 @@ class NullSpaceImpedance(LeafSystem):
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
         spring = self.stiffness * q_tilde
+        held = -self.damping * dyn.v  # what holds the directions no level acts on (below)
         if self._joint_limits is not None:
-            spring = spring + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
+            repulsion = limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
+            spring = spring + repulsion
+            held = held + repulsion
         f = Z @ (spring - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
         if _any_singular(snapshot):
-            # Directions a singular level gave up are in no level (`uncovered`): the same
-            # joint impedance holds them, instead of leaving them free.
-            tau = tau + uncovered(snapshot.hierarchy, spring - self.damping * dyn.v)
+            # Directions a singular level gave up are in no level (`uncovered`): the joint
+            # damping and the joint-limit potential hold them, instead of leaving them free.
+            # Not the posture spring K q̃: toward a far q_d it pulls the arm out of the
+            # stretch, against the level that takes the direction back as σ recovers, and the
+            # tug-of-war swings the arm 10–20 mm along it (singular_reach at 1.0 of the reach).
+            tau = tau + uncovered(snapshot.hierarchy, held)
             # Strict priority over every task level, which the damped basis alone no longer keeps.
             tau = protect_levels(snapshot.hierarchy, tau, len(snapshot.hierarchy.levels) - 1)
         if self._torque_limit is None:

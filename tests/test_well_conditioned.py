@@ -1,0 +1,80 @@
+"""The error along a level's well-conditioned directions (issue 7's "exact along its healthy
+directions", as a metric), and singular_reach at 1.0 of the reach against it."""
+
+import numpy as np
+import pytest
+
+from drake_prioctl.builder import make_tasks
+from drake_prioctl.conditioning import healthy_projector, well_conditioned_errors
+from drake_prioctl.overrides import apply_overrides, parse_assignment
+from drake_prioctl.run import simulate
+from drake_prioctl.scenarios import load_scenario, resolved
+from drake_prioctl.scene import make_model_plant
+
+FULL_REACH = "levels[0].tasks[0].target=[-0.86002,0.0,0.4279]"
+
+
+def test_healthy_projector_keeps_the_directions_above_the_threshold():
+    """With J̄ M⁻¹ J̄ᵀ = U diag(λ) Uᵀ, the projector keeps exactly the eigenvectors whose
+    √(λ / λ_max) clears the threshold, and drops the others."""
+    rng = np.random.default_rng(7)
+    U, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    Linv = U @ np.diag([1.0, 0.04**2, 0.2**2]) @ U.T  # relative σ 1, 0.04, 0.2
+    P = healthy_projector(Linv, Linv, 0.05)
+    np.testing.assert_allclose(P, U[:, [0, 2]] @ U[:, [0, 2]].T, atol=1e-12)
+    np.testing.assert_allclose(healthy_projector(Linv, Linv, 0.03), np.eye(3), atol=1e-12)
+
+
+def test_well_conditioned_error_drops_only_the_stretched_direction():
+    """At the arm stretched to 0.9995 of its reach (level 1 at σ ≈ 0.01), an error along the
+    singular direction of J M⁻¹ Jᵀ is not counted, while an error along a healthy direction is
+    returned unchanged; at q_d (σ well above the threshold) every error counts."""
+    s = resolved(load_scenario("singular_reach"))
+    model = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    levels = make_tasks(model, s)
+    stretched = np.array([0.0, 0.3, 0.0, -0.03, 0.0, 0.2, 0.0])
+    context = model.CreateDefaultContext()
+    model.SetPositions(context, stretched)
+    J = levels[0][0].jacobian(model, context)
+    lam, U = np.linalg.eigh(J @ np.linalg.solve(model.CalcMassMatrix(context), J.T))
+    assert np.sqrt(lam[0] / lam[-1]) < 0.05 < np.sqrt(lam[1] / lam[-1])
+    errors = np.array([1e-2 * U[:, 0], 1e-3 * U[:, 1], 1e-2 * U[:, 0] + 1e-3 * U[:, 2]])
+    q = np.array([stretched, stretched, s.q_initial])
+    out = well_conditioned_errors(model, levels, q, [errors], 0.05, 0.01, which=[0])[0]
+    np.testing.assert_allclose(out[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(out[1], errors[1], atol=1e-12)
+    np.testing.assert_allclose(out[2], errors[2], atol=1e-12)
+
+
+def _full_reach_metrics(duration: float | None) -> dict:
+    scenario = apply_overrides(load_scenario("singular_reach"), [parse_assignment(FULL_REACH)])
+    metrics, log = simulate(scenario, duration=duration, figures=False, replay=False)
+    assert np.all(np.isfinite(log["tau"])) and np.all(np.isfinite(log["q"]))
+    assert metrics["limits"]["peak_demand_ratio"] <= 1.0
+    assert metrics["limits"]["peak_applied_ratio"] <= 1.0
+    assert metrics["singularity"]["events"]
+    return metrics
+
+
+def _level_1(metrics: dict) -> dict:
+    (entry,) = [e for e in metrics["singularity"]["well_conditioned_error"] if e["level"] == 1]
+    return entry
+
+
+@pytest.mark.slow
+def test_full_reach_keeps_level_1_exact_along_its_healthy_directions():
+    """Issue 7's last "Done when": singular_reach with the target at 1.0 of the reach stays
+    within the limits, reports its singular levels, and keeps level 1 within 1 mm along its
+    well-conditioned directions from the push on (and through it) — the metric of metrics.json."""
+    entry = _level_1(_full_reach_metrics(None))
+    assert entry["peak_after_approach"] <= 1e-3
+    assert entry["peak_during_pushes"] <= 1e-3
+    assert entry["settled_s"] is not None and entry["settled_s"] <= 3.0
+
+
+def test_full_reach_level_1_is_settled_before_the_push():
+    """singular_reach at 1.0 of the reach, up to the push (short): within the limits, the
+    singularity reported, and level 1 within 1 mm along its well-conditioned directions from
+    2 s on — where the posture spring, pulling the dropped direction toward q_d, swung it 10 mm."""
+    entry = _level_1(_full_reach_metrics(3.0))
+    assert entry["settled_s"] is not None and entry["settled_s"] <= 2.0
