@@ -77,6 +77,20 @@ def _summary(metrics: dict) -> str:
             f"{sum(e['kind'] == 'engage' for e in safe['events'])} fallbacks "
             f"({safe['fallback_s']:.2f} s)"
         )
+        for w in sing.get("well_conditioned_error", []):
+            scale = 1e3 if w["units"] == "m" else 1.0
+            units = "mm" if w["units"] == "m" else w["units"]
+            after = w["peak_after_approach"]
+            lines.append(
+                f"  {w['task']} (level {w['level']}) along its well-conditioned directions: "
+                + (
+                    f"peak {after * scale:.3f} {units} from {w['approach_end_s']:g} s, "
+                    if after is not None
+                    else ""
+                )
+                + f"{w['peak_during_pushes'] * scale:.3f} {units} in pushes, "
+                + f"final {w['final'] * scale:.3f} {units}"
+            )
     return "\n".join(lines)
 
 
