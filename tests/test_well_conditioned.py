@@ -78,3 +78,28 @@ def test_full_reach_level_1_is_settled_before_the_push():
     2 s on — where the posture spring, pulling the dropped direction toward q_d, swung it 10 mm."""
     entry = _level_1(_full_reach_metrics(3.0))
     assert entry["settled_s"] is not None and entry["settled_s"] <= 2.0
+
+
+def test_lost_rank_command_is_weighted_by_w_to_the_fourth_and_identity_when_healthy():
+    """lost_rank_command: a healthy level's command is unchanged (B = J̄ M⁻¹ J̄ᵀ Λ̄ = I), and a
+    level that all but loses a row to the level above has its command scaled by w⁴ along each
+    eigenvector of J̄ M⁻¹ J̄ᵀ, w the singularity handling's weight of that direction."""
+    from drake_prioctl.hierarchy import prioritize, singular_weights
+    from drake_prioctl.systems.controller import lost_rank_command
+
+    rng = np.random.default_rng(11)
+    B = rng.standard_normal((7, 7))
+    M = B @ B.T + 7 * np.eye(7)
+    J1, J2 = rng.standard_normal((3, 7)), rng.standard_normal((2, 7))
+    command = rng.standard_normal(2)
+    healthy = prioritize(M, [J1, J2], sigma_start=0.05, sigma_end=0.01).levels[1]
+    np.testing.assert_allclose(lost_rank_command(healthy, command), command, atol=1e-9)
+    J2[1] = J1[0] + 0.02 * J2[1]  # level 2's second row nearly in level 1's span
+    level = prioritize(M, [J1, J2], sigma_start=0.05, sigma_end=0.01).levels[1]
+    assert level.singular_damping is not None
+    lam, U = np.linalg.eigh(level.Jbar_Minv @ level.Jbar.T)
+    top = np.linalg.eigvalsh(J2 @ np.linalg.solve(M, J2.T)).max()
+    w = singular_weights(np.sqrt(lam / top), 0.05, 0.01)
+    assert 0.0 < w.min() < 1.0 == w.max()  # one direction in the blend, one healthy
+    expected = U @ (w**4 * (U.T @ command))
+    np.testing.assert_allclose(lost_rank_command(level, command), expected, atol=1e-9)

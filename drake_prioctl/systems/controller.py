@@ -341,6 +341,22 @@ def saturated_command(
     return bounded(kd * (v_d - xdot), max_acceleration)
 
 
+def lost_rank_command(level, command: np.ndarray) -> np.ndarray:
+    """A lower level's command ẍ_c (n_i,) near a singularity: B⁴ ẍ_c, B = J̄_i M⁻¹ J̄_iᵀ Λ̄_i.
+
+    B is the share of a commanded acceleration that the level realizes: U diag(w) U⁻¹ in the
+    eigenbasis of the singularity handling (w of `hierarchy.singular_weights`; the identity
+    when the level is healthy), so no threshold or eigen-decomposition is needed here. Λ̄_i
+    already weights the force by w; weighting the command by w⁴ too keeps a lower level from
+    pushing along a direction it is losing to the levels above: with a target out of reach
+    (singular_reach's wrist at 1.0 of the reach) that push, amplified by Λ̄_i ∝ w/λ, swung the
+    arm against level 1 until the rate limit clipped it. C¹ like w, and 1 in healthy directions.
+    """
+    B = level.Jbar_Minv @ level.Jbar.T @ level.Lambda
+    B2 = B @ B
+    return B2 @ (B2 @ command)
+
+
 def _any_singular(snapshot) -> bool:
     """Whether the singularity handling acts on some task level this tick."""
     return any(level.singular_damping is not None for level in snapshot.hierarchy.levels[:-1])
@@ -512,7 +528,11 @@ class TaskLevelController(LeafSystem):
                 )
             else:
                 out.append(task.command(kin, xd))
-        return np.concatenate(out)
+        command = np.concatenate(out)
+        level = snapshot.hierarchy.levels[self._level]
+        if self._level > 0 and level.singular_damping is not None:
+            command = lost_rank_command(level, command)
+        return command
 
     def torque(
         self,
