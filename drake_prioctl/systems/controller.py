@@ -22,6 +22,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
+from drake_prioctl import hierarchy_kernel
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, uncovered
 from drake_prioctl.systems.joint_limits import limit_torque_of
@@ -291,7 +292,7 @@ class TaskHierarchy(LeafSystem):
                 lambda c: [self._jacobian(level, c) for level in self._levels],
                 lambda: [np.zeros_like(J) for J in jacobians],
             )
-        hierarchy = prioritize(
+        hierarchy = hierarchy_kernel.prioritize(  # compiled on its path, else the reference
             dynamics.M,
             jacobians,
             M_dot=M_dot,

@@ -4,6 +4,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
+from drake_prioctl import observer_kernel
 from drake_prioctl.errors import ConfigError
 
 DISCRETISATIONS = ("trapezoidal", "momentum_balance")
@@ -148,7 +149,28 @@ class MomentumObserver(LeafSystem):
     def step(self, memory: np.ndarray, dynamics, tau: np.ndarray, contact: np.ndarray):
         """The memory after one step, from the memory before it, the dynamics at the state x(k+1)
         reached, the actuation τ(k) applied over the step and the measured contact generalized
-        force."""
+        force. Runs the compiled `observer_kernel` when the JIT is on, else `reference_step`."""
+        if not observer_kernel.available():
+            return self.reference_step(memory, dynamics, tau, contact)
+        M_dot = dynamics.M_dot
+        if self._trapezoidal and M_dot is None:
+            self._terms(dynamics)  # raises the ConfigError
+        return observer_kernel.step(
+            memory,
+            dynamics.M,
+            dynamics.v,
+            dynamics.M if M_dot is None else M_dot,
+            dynamics.Cv,
+            dynamics.tau_g,
+            tau,
+            contact,
+            self._K,
+            self._h,
+            self._trapezoidal,
+        )
+
+    def reference_step(self, memory: np.ndarray, dynamics, tau: np.ndarray, contact: np.ndarray):
+        """`step` in numpy: the reference the compiled kernel is tested against."""
         _, p0, I_prev, r_prev, beta_prev, M_prev = self._split(memory)
         p, beta, M = self._terms(dynamics)
         h, K = self._h, self._K

@@ -1,0 +1,611 @@
+"""Eqs 6–15 with their derivatives as one compiled kernel, for any number of levels.
+
+:func:`prioritize` has the signature of `hierarchy.prioritize` and returns the same `Hierarchy`;
+it runs the compiled kernel on the path the controller takes every tick — Ott's basis with the
+given, fixed column splits, no damping, every level healthy — and `hierarchy.prioritize` (the
+numpy reference) for everything else: ``method="svd"``, ``damping > 0``, a split to choose or
+re-choose (its A1 ill-conditioned), a level near a singularity (the cheap bound on its relative
+σ_min does not clear ``sigma_start``, or ``rank_tol`` without the handling), validation
+(``check=True``). The kernel decides this itself, from the same quantities the numpy code tests,
+and hands the tick back to the reference when one fails, so the behaviour is that of
+`hierarchy.prioritize` and only the speed differs.
+
+The kernel repeats `hierarchy._hierarchy` step for step (see its docstring for the math and the
+readings of the paper): M⁻¹; per level J̄_i, J̄_i M⁻¹, Λ̄_i, J̄_i^#, J̄̇_i; per stack the split
+A1, X = A1⁻¹ A2, Z_i = [−Xᵀ, I] (columns put back), Z M Zᵀ and its inverse, and
+dZ = [−dXᵀ, 0] with dX = A1⁻¹ (dA2 − dA1 X); the null-space level last. The stack of levels 1..i
+is the first m_i rows of the stacked Jacobian, so nothing is concatenated per level. Products are
+loops over the 7×7 matrices and inverses a Gauss–Jordan elimination with partial pivoting (no
+BLAS or LAPACK call, hence no SciPy).
+
+Inputs go in as one stacked (Σ n_i, n) array with the level sizes; results come out in one flat
+buffer, whose layout (`_plan`) is fixed per stack shape and cut into views here.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from drake_prioctl import hierarchy as reference
+from drake_prioctl import jit
+from drake_prioctl.hierarchy import Hierarchy, Level
+
+__all__ = ["prioritize"]
+
+# Status codes of the kernel: 0 done; otherwise why the tick goes to the reference.
+OK, SINGULAR_INVERSE, SPLIT_ILL_CONDITIONED, LEVEL_NEAR_SINGULAR = 0, 1, 2, 3
+
+
+# ----------------------------------------------------------------------------------------------
+# Small dense linear algebra (compiled)
+# ----------------------------------------------------------------------------------------------
+
+
+@jit.njit
+def _mul(A, B, out):
+    """out = A B (pass A.T or B.T for the transposed products: strided views, no copies)."""
+    n, k = A.shape
+    m = B.shape[1]
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for p in range(k):
+                s += A[i, p] * B[p, j]
+            out[i, j] = s
+
+
+@jit.njit
+def _inv(A, out, work):
+    """out = A⁻¹ by Gauss–Jordan elimination with partial pivoting; False if a pivot is 0 or
+    the result is not finite. `work` is (k, k) scratch."""
+    k = A.shape[0]
+    for i in range(k):
+        for j in range(k):
+            work[i, j] = A[i, j]
+            out[i, j] = 1.0 if i == j else 0.0
+    for c in range(k):
+        p = c
+        best = abs(work[c, c])
+        for r in range(c + 1, k):
+            if abs(work[r, c]) > best:
+                best = abs(work[r, c])
+                p = r
+        if not best > 0.0:
+            return False
+        if p != c:
+            for j in range(k):
+                t = work[c, j]
+                work[c, j] = work[p, j]
+                work[p, j] = t
+                t = out[c, j]
+                out[c, j] = out[p, j]
+                out[p, j] = t
+        d = 1.0 / work[c, c]
+        for j in range(k):
+            work[c, j] *= d
+            out[c, j] *= d
+        for r in range(k):
+            if r != c:
+                f = work[r, c]
+                if f != 0.0:
+                    for j in range(k):
+                        work[r, j] -= f * work[c, j]
+                        out[r, j] -= f * out[c, j]
+    s = 0.0
+    for i in range(k):
+        s += out[i, i]
+    return math.isfinite(s)
+
+
+@jit.njit
+def _trace(A):
+    s = 0.0
+    for i in range(A.shape[0]):
+        s += A[i, i]
+    return s
+
+
+@jit.njit
+def _level_lambda(Linv, J, JMinv_raw, first, sizes, sigma_start, rank_tol, Lam, work):
+    """Λ̄ = Linv⁻¹ into `Lam` and the level's σ, or -1 when the level is not healthy.
+
+    The test of `hierarchy._lambda_singular` (with the handling, `sigma_start` > 0) or
+    `hierarchy._lambda` (without, against `rank_tol`), on their cheap bound
+    tr(J M⁻¹ Jᵀ) tr(Linv⁻¹); with the handling and several tasks in the level, first scaled per
+    task as `hierarchy.task_scales` does. `JMinv_raw` is J M⁻¹ of the raw J (lower levels).
+    """
+    k = Linv.shape[0]
+    scale = np.ones(k)
+    if sigma_start > 0.0 and sizes.shape[0] > 1:
+        start = 0
+        for b in range(sizes.shape[0]):
+            mean = 0.0
+            for r in range(start, start + sizes[b]):
+                if first:
+                    mean += Linv[r, r]
+                else:
+                    for c in range(J.shape[1]):
+                        mean += JMinv_raw[r, c] * J[r, c]
+            mean /= sizes[b]
+            if mean > 0.0:
+                for r in range(start, start + sizes[b]):
+                    scale[r] = 1.0 / math.sqrt(mean)
+            start += sizes[b]
+    scaled = np.empty((k, k))
+    for i in range(k):
+        for j in range(k):
+            scaled[i, j] = Linv[i, j] * scale[i] * scale[j]
+    if first:
+        tr_raw = _trace(scaled)
+    else:
+        tr_raw = 0.0
+        for r in range(k):
+            row = 0.0
+            for c in range(J.shape[1]):
+                row += JMinv_raw[r, c] * J[r, c]
+            tr_raw += scale[r] * scale[r] * row
+    if not _inv(scaled, Lam, work):
+        return -1.0
+    bound = tr_raw * _trace(Lam)
+    for i in range(k):
+        for j in range(k):
+            Lam[i, j] *= scale[i] * scale[j]
+    if sigma_start > 0.0:
+        if bound > 0.0 and math.isfinite(bound) and bound <= 1.0 / (sigma_start * sigma_start):
+            return 1.0 / math.sqrt(bound)
+        return -1.0
+    if bound > 0.0 and 1.0 / bound >= rank_tol:
+        return 1.0
+    return -1.0
+
+
+# ----------------------------------------------------------------------------------------------
+# The kernel
+# ----------------------------------------------------------------------------------------------
+
+
+@jit.njit
+def _kernel(M, Md, Jst, Jdst, dims, cols, block_sizes, block_count, offsets, size, flags, params):
+    """Eqs 6–15 (and the derivatives) into one flat buffer laid out by `offsets` (see `_plan`).
+
+    flags = (with_dots, nullspace_dot); params = (sigma_start, rank_tol, reselect_condition).
+    Returns (status, buffer); status ≠ 0 (see the codes above) means: use the reference.
+    """
+    n = M.shape[0]
+    L = dims.shape[0]
+    with_dots = flags[0] != 0
+    nullspace_dot = flags[1] != 0
+    sigma_start, rank_tol, reselect = params[0], params[1], params[2]
+    buf = np.empty(size)
+    work = np.empty((n, n))
+    # offsets: [M_inv, then per task level i: JMinv, Jpinv, Lam, sigma, Jbar, Jbar_dot,
+    #           then per stack i = 1..L: Z_i, then null level: S, W, WinvZ, dS]
+    Minv = buf[offsets[0] : offsets[0] + n * n].reshape((n, n))
+    if not _inv(M, Minv, work):
+        return SINGULAR_INVERSE, buf
+
+    def level_slots(i, d):
+        o = offsets[1 + 6 * i : 7 + 6 * i]
+        JMinv = buf[o[0] : o[0] + d * n].reshape((d, n))
+        Jpinv = buf[o[1] : o[1] + n * d].reshape((n, d))
+        Lam = buf[o[2] : o[2] + d * d].reshape((d, d))
+        Jbar = buf[o[4] : o[4] + d * n].reshape((d, n))
+        Jbar_dot = buf[o[5] : o[5] + d * n].reshape((d, n))
+        return JMinv, Jpinv, Lam, o[3], Jbar, Jbar_dot
+
+    # Level 1: J̄_1 = J_1.
+    d = dims[0]
+    J = Jst[0:d]
+    JMinv, Jpinv, Lam, s_at, _, _ = level_slots(0, d)
+    _mul(J, Minv, JMinv)
+    Linv = np.empty((d, d))
+    _mul(JMinv, J.T, Linv)
+    bstart = 0
+    sig = _level_lambda(
+        Linv, J, JMinv, True, block_sizes[bstart : bstart + block_count[0]],
+        sigma_start, rank_tol, Lam, work,
+    )  # fmt: skip
+    if sig < 0.0:
+        return LEVEL_NEAR_SINGULAR, buf
+    buf[s_at] = sig
+    _mul(JMinv.T, Lam, Jpinv)
+    bstart += block_count[0]
+
+    m = d  # rows of the stack [J_1; …; J_i]
+    cstart = 0
+    z_at = 1 + 6 * L
+    for i in range(1, L + 1):
+        r = n - m
+        A = Jst[0:m]
+        c = cols[cstart : cstart + m]
+        cstart += m
+        is_col = np.zeros(n, dtype=np.bool_)
+        for k in range(m):
+            is_col[c[k]] = True
+        rest = np.empty(r, dtype=np.int64)
+        k2 = 0
+        for j in range(n):
+            if not is_col[j]:
+                rest[k2] = j
+                k2 += 1
+        # Ott's split: A1 (m, m), X = A1⁻¹ A2 (m, r), cond_F(A1) = ‖A1‖_F ‖A1⁻¹‖_F.
+        A1 = np.empty((m, m))
+        for a in range(m):
+            for b in range(m):
+                A1[a, b] = A[a, c[b]]
+        A1inv = np.empty((m, m))
+        wm = np.empty((m, m))
+        if not _inv(A1, A1inv, wm):
+            return SPLIT_ILL_CONDITIONED, buf
+        fa = 0.0
+        fi = 0.0
+        for a in range(m):
+            for b in range(m):
+                fa += A1[a, b] * A1[a, b]
+                fi += A1inv[a, b] * A1inv[a, b]
+        cond = math.sqrt(fa * fi)
+        if not cond <= reselect:
+            return SPLIT_ILL_CONDITIONED, buf
+        X = np.zeros((m, r))
+        for a in range(m):
+            for b in range(r):
+                s = 0.0
+                for p in range(m):
+                    s += A1inv[a, p] * A[p, rest[b]]
+                X[a, b] = s
+        # Z_i = [−Xᵀ, I] with the columns put back in their order (eq 8).
+        Z = buf[offsets[z_at + i - 1] : offsets[z_at + i - 1] + r * n].reshape((r, n))
+        Z[:, :] = 0.0
+        for b in range(r):
+            for a in range(m):
+                Z[b, c[a]] = -X[a, b]
+            Z[b, rest[b]] = 1.0
+        ZM = np.empty((r, n))
+        _mul(Z, M, ZM)
+        null = i == L
+        o_null = z_at + L
+        if null:
+            W = buf[offsets[o_null + 1] : offsets[o_null + 1] + r * r].reshape((r, r))
+            S = buf[offsets[o_null] : offsets[o_null] + r * n].reshape((r, n))
+        else:
+            W = np.empty((r, r))
+            S = np.empty((r, n))
+        _mul(ZM, Z.T, W)
+        Winv = np.empty((r, r))
+        wr = np.empty((r, r))
+        if not _inv(W, Winv, wr):
+            return SINGULAR_INVERSE, buf
+        _mul(Winv, ZM, S)
+        derivative = with_dots and (i < L or nullspace_dot)
+        dZ = np.zeros((r, n))
+        dS = np.empty((r, n))
+        if derivative:
+            dA = Jdst[0:m]
+            dX = np.empty((m, r))
+            T = np.empty((m, r))
+            for a in range(m):
+                for b in range(r):
+                    s = dA[a, rest[b]]
+                    for p in range(m):
+                        s -= dA[a, c[p]] * X[p, b]
+                    T[a, b] = s
+            _mul(A1inv, T, dX)
+            for b in range(r):
+                for a in range(m):
+                    dZ[b, c[a]] = -dX[a, b]
+            dZM = np.empty((r, n))
+            _mul(dZ, M, dZM)
+            tmp = np.empty((r, n))
+            _mul(Z, Md, tmp)
+            dZM += tmp
+            dW = np.empty((r, r))
+            _mul(dZM, Z.T, dW)
+            dW2 = np.empty((r, r))
+            _mul(ZM, dZ.T, dW2)
+            dW += dW2
+            _mul(dW, S, tmp)
+            tmp2 = dZM - tmp
+            if null:
+                dS = buf[offsets[o_null + 3] : offsets[o_null + 3] + r * n].reshape((r, n))
+            _mul(Winv, tmp2, dS)
+        if null:
+            WinvZ = buf[offsets[o_null + 2] : offsets[o_null + 2] + r * n].reshape((r, n))
+            _mul(Winv, Z, WinvZ)
+            break
+        # Task level i + 1 (eq 6, 11).
+        d = dims[i]
+        J = Jst[m : m + d]
+        JMinv, Jpinv, Lam, s_at, Jbar, Jbar_dot = level_slots(i, d)
+        K = np.empty((d, r))
+        _mul(J, Z.T, K)
+        KW = np.empty((d, r))
+        _mul(K, Winv, KW)
+        _mul(K, S, Jbar)
+        _mul(KW, Z, JMinv)
+        Linv = np.empty((d, d))
+        _mul(KW, K.T, Linv)
+        JMinv_raw = np.empty((d, n))
+        _mul(J, Minv, JMinv_raw)
+        sig = _level_lambda(
+            Linv, J, JMinv_raw, False, block_sizes[bstart : bstart + block_count[i]],
+            sigma_start, rank_tol, Lam, work,
+        )  # fmt: skip
+        if sig < 0.0:
+            return LEVEL_NEAR_SINGULAR, buf
+        buf[s_at] = sig
+        bstart += block_count[i]
+        if with_dots:
+            Jd = Jdst[m : m + d]
+            dK = np.empty((d, r))
+            _mul(Jd, Z.T, dK)
+            dK2 = np.empty((d, r))
+            _mul(J, dZ.T, dK2)
+            dK += dK2
+            _mul(dK, S, Jbar_dot)
+            tmp3 = np.empty((d, n))
+            _mul(K, dS, tmp3)
+            Jbar_dot += tmp3
+        _mul(JMinv.T, Lam, Jpinv)
+        m += d
+    return OK, buf
+
+
+# ----------------------------------------------------------------------------------------------
+# Layout and dispatch
+# ----------------------------------------------------------------------------------------------
+
+
+class _Plan:
+    """What a stack shape needs, computed once: the kernel's index arrays and buffer layout."""
+
+    __slots__ = (
+        "dims",
+        "cols",
+        "columns",
+        "block_sizes",
+        "block_count",
+        "offsets",
+        "size",
+        "flags",
+        "n",
+        "views",
+    )
+
+    def __init__(self, n, dims, columns, blocks, with_dots, nullspace_dot):
+        self.n = n
+        self.dims = np.array(dims, dtype=np.int64)
+        splits = []
+        m = 0
+        for i, cols in enumerate(columns):
+            m += dims[i]
+            splits.append(reference._check_columns(cols, m, n, i))
+        self.columns = tuple(splits)  # sorted, as the reference returns them
+        self.cols = np.array([j for split in splits for j in split], dtype=np.int64)
+        sizes = [tuple(b) for b in blocks] if blocks is not None else [(d,) for d in dims]
+        self.block_sizes = np.array([s for b in sizes for s in b], dtype=np.int64)
+        self.block_count = np.array([len(b) for b in sizes], dtype=np.int64)
+        L = len(dims)
+        offsets = []
+        at = 0
+
+        def take(count):
+            nonlocal at
+            offsets.append(at)
+            at += count
+
+        take(n * n)  # M⁻¹
+        for d in dims:  # JMinv, Jpinv, Lam, sigma, Jbar, Jbar_dot
+            for count in (d * n, n * d, d * d, 1, d * n, d * n):
+                take(count)
+        m = 0
+        for d in dims:  # Z_1 .. Z_L
+            m += d
+            take((n - m) * n)
+        r = n - m
+        for count in (r * n, r * r, r * n, r * n):  # S, W, W⁻¹Z, dS
+            take(count)
+        del L
+        self.offsets = np.array(offsets, dtype=np.int64)
+        self.size = at
+        self.flags = np.array([int(with_dots), int(nullspace_dot)], dtype=np.int64)
+        self.views = {(w, d): self._views(w, d) for w in (False, True) for d in (False, True)}
+
+    def _views(self, with_dots, nullspace_dot):
+        """Per level, the (start, stop, shape) of each array in the buffer (None: not there)."""
+        n, o = self.n, self.offsets.tolist()
+
+        def spec(at, rows, cols):
+            return (at, at + rows * cols, (rows, cols))
+
+        tasks = []
+        m = 0
+        for i, d in enumerate(self.dims.tolist()):
+            a = o[1 + 6 * i : 7 + 6 * i]
+            tasks.append(
+                (
+                    spec(a[4], d, n) if i else None,  # J̄_i (level 1: J_1 itself)
+                    spec(a[1], n, d),  # J̄_i^#
+                    spec(a[2], d, d),  # Λ̄_i
+                    spec(a[5], d, n) if i and with_dots else None,  # J̄̇_i (level 1: J̇_1)
+                    spec(a[0], d, n),  # J̄_i M⁻¹
+                    a[3],  # σ
+                )
+            )
+        L = len(tasks)
+        Zs = []
+        for i, d in enumerate(self.dims.tolist()):
+            m += d
+            Zs.append(spec(o[1 + 6 * L + i], n - m, n))
+        r = n - m
+        s, w, wz, ds = o[1 + 7 * L : 5 + 7 * L]
+        null = (
+            spec(s, r, n),
+            spec(w, r, r),
+            spec(ds, r, n) if with_dots and nullspace_dot else None,
+            spec(wz, r, n),
+        )
+        return tuple(tasks), tuple(Zs), null, spec(o[0], n, n)
+
+    def unpack(self, buf, Js, Jds, with_dots, nullspace_dot) -> Hierarchy:
+        """The `Hierarchy` of the buffer: views into it, level 1 sharing J_1 and J̇_1."""
+        tasks, zs, null, minv = self.views[with_dots, nullspace_dot]
+        levels = []
+        for Jbar, Jpinv, Lam, Jbar_dot, JMinv, sig in tasks:
+            levels.append(
+                Level(
+                    buf[Jbar[0] : Jbar[1]].reshape(Jbar[2]) if Jbar else Js[0],
+                    buf[Jpinv[0] : Jpinv[1]].reshape(Jpinv[2]),
+                    buf[Lam[0] : Lam[1]].reshape(Lam[2]),
+                    (buf[Jbar_dot[0] : Jbar_dot[1]].reshape(Jbar_dot[2]) if Jbar_dot else None)
+                    if Jbar
+                    else (Jds[0] if with_dots else None),
+                    buf[JMinv[0] : JMinv[1]].reshape(JMinv[2]),
+                    float(buf[sig]),
+                )
+            )
+        Zs = tuple(buf[a:b].reshape(shape) for a, b, shape in zs)
+        S, W, dS, WZ = null
+        levels.append(
+            Level(
+                buf[S[0] : S[1]].reshape(S[2]),
+                Zs[-1].T,
+                buf[W[0] : W[1]].reshape(W[2]),
+                buf[dS[0] : dS[1]].reshape(dS[2]) if dS else None,
+                buf[WZ[0] : WZ[1]].reshape(WZ[2]),
+            )
+        )
+        M_inv = buf[minv[0] : minv[1]].reshape(minv[2])
+        return Hierarchy(tuple(levels), Zs, self.columns, M_inv, "ott")
+
+
+@functools.lru_cache(maxsize=64)
+def _plan(n, dims, columns, blocks, with_dots, nullspace_dot) -> _Plan:
+    return _Plan(n, dims, columns, blocks, with_dots, nullspace_dot)
+
+
+_PARAMS_CACHE: dict = {}
+_state = {"ready": False}
+
+
+def _params(sigma_start, rank_tol, reselect_condition) -> np.ndarray:
+    key = (sigma_start, rank_tol, reselect_condition)
+    p = _PARAMS_CACHE.get(key)
+    if p is None:
+        p = _PARAMS_CACHE[key] = np.array(key, dtype=float)
+        p.flags.writeable = False
+    return p
+
+
+def _warm_up() -> bool:
+    """Compile (or load) the kernel on a 2-level 7-joint stack, once per process."""
+
+    def call():
+        rng = np.random.default_rng(0)
+        B = rng.standard_normal((7, 7))
+        M = B @ B.T + 7.0 * np.eye(7)
+        J = rng.standard_normal((4, 7))
+        _run(M, M, [J[:3], J[3:]], [J[:3], J[3:]], ((0, 1, 2), (0, 1, 2, 3)), None, True, True)
+
+    _state["ready"] = jit.first_call("the eqs 6–15 kernel", call)
+    return _state["ready"]
+
+
+def _run(M, Md, Js, Jds, columns, blocks, with_dots, nullspace_dot, params=None):
+    n = M.shape[0]
+    dims = tuple(J.shape[0] for J in Js)
+    plan = _plan(n, dims, columns, blocks, with_dots, nullspace_dot)
+    Jst = np.ascontiguousarray(Js[0] if len(Js) == 1 else np.concatenate(Js), dtype=float)
+    if with_dots:
+        Jdst = np.ascontiguousarray(Jds[0] if len(Jds) == 1 else np.concatenate(Jds), dtype=float)
+        Md = np.ascontiguousarray(Md, dtype=float)
+    else:
+        Jdst, Md = Jst, M
+    status, buf = _kernel(
+        np.ascontiguousarray(M, dtype=float),
+        Md,
+        Jst,
+        Jdst,
+        plan.dims,
+        plan.cols,
+        plan.block_sizes,
+        plan.block_count,
+        plan.offsets,
+        plan.size,
+        plan.flags,
+        params if params is not None else _params(0.0, 1e-10, 1e3),
+    )
+    return status, plan, buf
+
+
+def prioritize(
+    M: np.ndarray,
+    jacobians: Sequence[np.ndarray],
+    *,
+    M_dot: np.ndarray | None = None,
+    jacobian_dots: Sequence[np.ndarray] | None = None,
+    columns: Sequence[Sequence[int] | None] | None = None,
+    method: str = "ott",
+    damping: float = 0.0,
+    rank_tol: float = 1e-10,
+    reselect_condition: float = 1e3,
+    nullspace_dot: bool = True,
+    check: bool = True,
+    sigma_start: float = 0.0,
+    sigma_end: float = 0.0,
+    blocks: Sequence[Sequence[int]] | None = None,
+) -> Hierarchy:
+    """`hierarchy.prioritize` (same arguments, same result), compiled on the controller's path.
+
+    The kernel runs when ``check=False`` (the caller validated its set-up, as TaskHierarchy
+    does), ``method="ott"``, ``damping=0``, every split in ``columns`` given (hashable tuples)
+    and the JIT on (`jit`); it returns the tick to the reference when a split's A1 is
+    ill-conditioned or a level is not clearly healthy. Everything else is the reference.
+    """
+    if (
+        check
+        or method != "ott"
+        or damping != 0.0
+        or type(columns) is not tuple
+        or not all(columns)
+        or (M_dot is None) != (jacobian_dots is None)
+        or not (_state["ready"] or (jit.enabled() and _warm_up()))
+    ):
+        status = None
+    else:
+        with_dots = M_dot is not None
+        try:
+            status, plan, buf = _run(
+                M,
+                M_dot,
+                jacobians,
+                jacobian_dots,
+                columns,
+                blocks,
+                with_dots,
+                bool(nullspace_dot),
+                _params(float(sigma_start), float(rank_tol), float(reselect_condition)),
+            )
+        except TypeError:  # unhashable columns or blocks: not a fixed set-up
+            status = None
+    if status == OK:
+        return plan.unpack(buf, jacobians, jacobian_dots, with_dots, nullspace_dot)
+    return reference.prioritize(
+        M,
+        jacobians,
+        M_dot=M_dot,
+        jacobian_dots=jacobian_dots,
+        columns=columns,
+        method=method,
+        damping=damping,
+        rank_tol=rank_tol,
+        reselect_condition=reselect_condition,
+        nullspace_dot=nullspace_dot,
+        check=check,
+        sigma_start=sigma_start,
+        sigma_end=sigma_end,
+        blocks=blocks,
+    )

@@ -1,0 +1,274 @@
+"""The compiled kernels against the numpy reference, their dispatch and the JIT set-up."""
+
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drake_prioctl import hierarchy as reference
+from drake_prioctl import hierarchy_kernel, jit
+
+needs_jit = pytest.mark.skipif(not jit.enabled(), reason=f"JIT off: {jit.disabled_because()}")
+ROOT = Path(__file__).resolve().parent.parent
+FIELDS = ("Jbar", "Jbar_pinv", "Lambda", "Jbar_dot", "Jbar_Minv", "singular_damping")
+
+
+def assert_same_hierarchy(got, want, tol=1e-10):
+    """Every array of every level, Z_i, the splits and M⁻¹ agree to `tol` (relative to the
+    array's size); σ too."""
+    assert len(got.levels) == len(want.levels) and got.columns == want.columns
+    assert got.method == want.method
+    pairs = [(got.M_inv, want.M_inv), *zip(got.Z, want.Z, strict=True)]
+    for a, b in zip(got.levels, want.levels, strict=True):
+        pairs += [(getattr(a, f), getattr(b, f)) for f in FIELDS]
+        assert a.sigma == pytest.approx(b.sigma, rel=tol, abs=tol)
+    for x, y in pairs:
+        assert (x is None) == (y is None)
+        if x is not None:
+            assert x.shape == y.shape
+            assert np.abs(x - y).max() <= tol * max(1.0, np.abs(y).max())
+
+
+def random_spd(rng, n=7):
+    B = rng.standard_normal((n, n))
+    return B @ B.T + 0.5 * np.eye(n)
+
+
+def random_stack(rng, n_levels, n=7):
+    """Level sizes of 1..3 rows summing to at most n − 1, random J_i and J̇_i."""
+    dims = []
+    for _ in range(n_levels):
+        room = n - 1 - sum(dims) - (n_levels - len(dims) - 1)
+        dims.append(int(rng.integers(1, min(3, room) + 1)))
+    Js = [rng.standard_normal((d, n)) for d in dims]
+    Jds = [rng.standard_normal((d, n)) for d in dims]
+    return Js, Jds
+
+
+def both(M, Js, **kw):
+    """(compiled dispatch, numpy reference) of the same call, on the controller's path."""
+    kw = dict(check=False, **kw)
+    return hierarchy_kernel.prioritize(M, Js, **kw), reference.prioritize(M, Js, **kw)
+
+
+@needs_jit
+def test_kernel_matches_reference_on_random_stacks_of_1_to_6_levels():
+    """Eqs 6–15 and their derivatives from the kernel equal the numpy reference to 1e-10 for
+    random SPD M, random stacks of 1–6 levels, with and without J̄̇_l, with and without the
+    singularity handling's measure of σ (several tasks per level normalised by `blocks`)."""
+    rng = np.random.default_rng(9)
+    checked = 0
+    for trial in range(60):
+        n_levels = 1 + trial % 6
+        M, Md = random_spd(rng), random_spd(rng) - random_spd(rng)
+        Js, Jds = random_stack(rng, n_levels)
+        columns = reference.prioritize(M, Js).columns
+        blocks = tuple((1, J.shape[0] - 1) if J.shape[0] > 1 else (1,) for J in Js)
+        handling = dict(sigma_start=0.02, sigma_end=0.005, blocks=blocks) if trial % 2 else {}
+        for with_dots, nullspace_dot in ((True, True), (True, False), (False, True)):
+            dots = dict(M_dot=Md, jacobian_dots=Jds) if with_dots else {}
+            got, want = both(
+                M, Js, columns=columns, nullspace_dot=nullspace_dot, **dots, **handling
+            )
+            if any(lv.singular_damping is not None for lv in want.levels):
+                continue  # the reference took the singular branch: dispatch tested below
+            status, _, _ = hierarchy_kernel._run(
+                M, Md, Js, Jds, columns, handling.get("blocks"), with_dots, nullspace_dot,
+                hierarchy_kernel._params(handling.get("sigma_start", 0.0), 1e-10, 1e3),
+            )  # fmt: skip
+            if status == hierarchy_kernel.OK:
+                checked += 1
+            assert_same_hierarchy(got, want)
+    assert checked >= 120, checked
+
+
+@needs_jit
+def test_kernel_matches_reference_on_the_lwr():
+    """On the LWR's own inertia at random configurations, with task rows taken from the real
+    frame Jacobians of its links, the kernel equals the reference to 1e-10."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from drake_prioctl.scene import make_model_plant
+
+    plant = make_model_plant(robot="lwr4plus", time_step=0.0)
+    ctx = plant.CreateDefaultContext()
+    world = plant.world_frame()
+    frames = [plant.GetFrameByName(f"lwr_{k}_link") for k in (4, 5, 7)]
+    rng = np.random.default_rng(4)
+    for trial in range(20):
+        q = rng.uniform(-1.5, 1.5, plant.num_positions())
+        plant.SetPositions(ctx, q)
+        M = plant.CalcMassMatrix(ctx)
+        rows = np.vstack(
+            [
+                plant.CalcJacobianSpatialVelocity(
+                    ctx, JacobianWrtVariable.kV, f, np.zeros(3), world, world
+                )
+                for f in frames
+            ]
+        )  # (18, 7)
+        n_levels = 1 + trial % 6
+        picks = rng.permutation(rows.shape[0])[: min(n_levels + 1 + trial % 3, 6)]
+        sizes = np.array_split(picks, n_levels)
+        sizes = [s for s in sizes if s.size]
+        Js = [rows[s] for s in sizes]
+        Jds = [rng.standard_normal(J.shape) for J in Js]
+        Md = 0.1 * (random_spd(rng) - random_spd(rng))
+        try:
+            columns = reference.prioritize(M, Js).columns
+        except reference.HierarchyError:
+            continue  # dependent rows picked
+        got, want = both(M, Js, M_dot=Md, jacobian_dots=Jds, columns=columns)
+        assert_same_hierarchy(got, want)
+
+
+@needs_jit
+def test_dispatch_returns_the_reference_where_the_kernel_does_not_apply():
+    """SVD bases, damping, validation (check=True), splits left to choose, a level near a
+    singularity and an ill-conditioned split all give exactly the reference's result."""
+    rng = np.random.default_rng(2)
+    M, Md = random_spd(rng), random_spd(rng)
+    Js, Jds = random_stack(rng, 2)
+    columns = reference.prioritize(M, Js).columns
+    dots = dict(M_dot=Md, jacobian_dots=Jds)
+    for kw in (
+        dict(method="svd", columns=columns, check=False),
+        dict(damping=0.05, columns=columns, check=False),
+        dict(columns=columns, check=True),
+        dict(columns=None, check=False),
+    ):
+        got = hierarchy_kernel.prioritize(M, Js, **dots, **kw)
+        assert_same_hierarchy(got, reference.prioritize(M, Js, **dots, **kw), tol=0.0)
+
+    # A level near a singularity: level 2 repeats level 1's direction up to 1e-4.
+    J1 = rng.standard_normal((1, 7))
+    near = [J1, J1 + 1e-4 * rng.standard_normal((1, 7))]
+    kw = dict(columns=((0,), (0, 1)), sigma_start=0.05, sigma_end=0.01, check=False)
+    status, _, _ = hierarchy_kernel._run(
+        M, Md, near, Jds[:1] * 2, kw["columns"], None, True, True,
+        hierarchy_kernel._params(0.05, 1e-10, 1e3),
+    )  # fmt: skip
+    assert status == hierarchy_kernel.LEVEL_NEAR_SINGULAR
+    got = hierarchy_kernel.prioritize(M, near, **kw)
+    want = reference.prioritize(M, near, **kw)
+    assert want.levels[1].singular_damping is not None
+    assert_same_hierarchy(got, want, tol=0.0)
+    # Without the handling that level raises, from the kernel's dispatch as from the reference.
+    with pytest.raises(reference.HierarchyError, match="level 2"):
+        hierarchy_kernel.prioritize(M, [J1, 2.0 * J1], columns=((0,), (0, 1)), check=False)
+
+    # An ill-conditioned split (A1 nearly singular) is re-chosen by the reference.
+    A = rng.standard_normal((2, 7))
+    A[1, :2] = A[0, :2] * (1.0 + 1e-6)
+    kw = dict(columns=((0, 1),), check=False)
+    status, _, _ = hierarchy_kernel._run(
+        M, M, [A], [A], kw["columns"], None, False, False,
+        hierarchy_kernel._params(0.0, 1e-10, 1e3),
+    )  # fmt: skip
+    assert status == hierarchy_kernel.SPLIT_ILL_CONDITIONED
+    got = hierarchy_kernel.prioritize(M, [A], **kw)
+    assert got.columns != ((0, 1),)
+    assert_same_hierarchy(got, reference.prioritize(M, [A], **kw), tol=0.0)
+
+
+def test_numpy_path_when_the_jit_is_switched_off():
+    """With DRAKE_PRIOCTL_JIT=0 numba is not even imported, and the dispatch gives the
+    reference's result."""
+    code = (
+        "import sys, numpy as np\n"
+        "from drake_prioctl import hierarchy, hierarchy_kernel, jit\n"
+        "assert not jit.enabled() and 'numba' not in sys.modules, jit.disabled_because()\n"
+        "rng = np.random.default_rng(0)\n"
+        "B = rng.standard_normal((7, 7)); M = B @ B.T + np.eye(7)\n"
+        "Js = [rng.standard_normal((2, 7)), rng.standard_normal((1, 7))]\n"
+        "cols = hierarchy.prioritize(M, Js).columns\n"
+        "a = hierarchy_kernel.prioritize(M, Js, columns=cols, check=False)\n"
+        "b = hierarchy.prioritize(M, Js, columns=cols, check=False)\n"
+        "assert all((x.Jbar_pinv == y.Jbar_pinv).all() for x, y in zip(a.levels, b.levels))\n"
+        "print('numpy path')\n"
+    )
+    env = dict(os.environ, DRAKE_PRIOCTL_JIT="0")
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT
+    )
+    assert out.returncode == 0, out.stderr
+    assert "numpy path" in out.stdout and "compiling" not in out.stderr
+
+
+def test_cache_dir_falls_back_to_a_temporary_folder_when_not_writable(tmp_path):
+    """NUMBA_CACHE_DIR is honoured when writable; the per-user cache folder is the default;
+    an unwritable choice falls back to a writable folder in the temporary directory."""
+    wanted = tmp_path / "numba-cache"
+    assert jit.choose_cache_dir({"NUMBA_CACHE_DIR": str(wanted)}) == wanted
+    assert jit.choose_cache_dir({"XDG_CACHE_HOME": str(tmp_path)}) == (
+        tmp_path / "drake-prioctl" / "numba"
+    )
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    for env in ({"NUMBA_CACHE_DIR": str(blocker / "numba")}, {"XDG_CACHE_HOME": str(blocker)}):
+        got = jit.choose_cache_dir(env)
+        assert blocker not in got.parents and got.is_dir()
+        assert jit._writable(got)
+
+
+def test_first_call_says_it_compiles_and_falls_back_when_compiling_fails(monkeypatch, capsys):
+    """A first call that takes long is announced on stderr once; one that fails turns the JIT
+    off with a single warning and reports False, so the callers take the numpy path."""
+    import time
+
+    monkeypatch.setattr(jit, "_numba", object())  # pretend numba is there
+    monkeypatch.setattr(jit, "_noticed", False)
+    monkeypatch.setattr(jit, "NOTICE_AFTER", 0.02)
+    assert jit.first_call("a slow kernel", lambda: time.sleep(0.2))
+    assert jit.first_call("another slow kernel", lambda: time.sleep(0.2))
+    err = capsys.readouterr().err
+    assert err.count("compiling the controller kernels (once per machine") == 1
+    assert "a slow kernel compiled in" in err
+
+    def broken():
+        raise TypeError("cannot type this\nsecond line")
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert not jit.first_call("a broken kernel", broken)
+        assert not jit.enabled()
+        assert not jit.first_call("a broken kernel", broken)
+    assert len(caught) == 1 and "a broken kernel failed: TypeError" in str(caught[0].message)
+    assert "numpy path" in str(caught[0].message)
+
+
+@needs_jit
+@pytest.mark.parametrize("discretisation", ["trapezoidal", "momentum_balance"])
+def test_observer_kernel_matches_the_numpy_step(discretisation):
+    """The compiled observer step gives the memory of `reference_step` to 1e-12 (the same
+    arithmetic in the same order), over random dynamics, actuation and contact."""
+    from types import SimpleNamespace
+
+    from drake_prioctl import observer_kernel
+    from drake_prioctl.systems.observer import MomentumObserver
+
+    assert observer_kernel.available()
+    rng = np.random.default_rng(3)
+    n = 7
+    obs = MomentumObserver(
+        num_velocities=n, gain=rng.uniform(20, 80, n), time_step=1e-3,
+        discretisation=discretisation,
+    )  # fmt: skip
+    for _ in range(20):
+        dyn = SimpleNamespace(
+            M=random_spd(rng),
+            v=rng.standard_normal(n),
+            M_dot=rng.standard_normal((n, n)),
+            Cv=rng.standard_normal(n),
+            tau_g=rng.standard_normal(n),
+        )
+        memory = np.concatenate([[1.0], rng.standard_normal(4 * n + n * n)])
+        tau, contact = rng.standard_normal(n), rng.standard_normal(n)
+        got = obs.step(memory, dyn, tau, contact)
+        want = obs.reference_step(memory, dyn, tau, contact)
+        assert got.shape == want.shape
+        assert np.abs(got - want).max() <= 1e-12 * max(1.0, np.abs(want).max())
