@@ -59,6 +59,14 @@ def _mul(A, B, out):
 
 
 @jit.njit
+def _prod(A, B):
+    """A B as a new array."""
+    out = np.empty((A.shape[0], B.shape[1]))
+    _mul(A, B, out)
+    return out
+
+
+@jit.njit
 def _inv(A, out, work):
     """out = A⁻¹ by Gauss–Jordan elimination with partial pivoting; False if a pivot is 0 or
     the result is not finite. `work` is (k, k) scratch."""
@@ -202,11 +210,9 @@ def _kernel(M, Md, Jst, Jdst, dims, cols, block_sizes, block_count, offsets, siz
     J = Jst[0:d]
     JMinv, Jpinv, Lam, s_at, _, _ = level_slots(0, d)
     _mul(J, Minv, JMinv)
-    Linv = np.empty((d, d))
-    _mul(JMinv, J.T, Linv)
     bstart = 0
     sig = _level_lambda(
-        Linv, J, JMinv, True, block_sizes[bstart : bstart + block_count[0]],
+        _prod(JMinv, J.T), J, JMinv, True, block_sizes[bstart : bstart + block_count[0]],
         sigma_start, rank_tol, Lam, work,
     )  # fmt: skip
     if sig < 0.0:
@@ -264,8 +270,7 @@ def _kernel(M, Md, Jst, Jdst, dims, cols, block_sizes, block_count, offsets, siz
             for a in range(m):
                 Z[b, c[a]] = -X[a, b]
             Z[b, rest[b]] = 1.0
-        ZM = np.empty((r, n))
-        _mul(Z, M, ZM)
+        ZM = _prod(Z, M)  # (r, n)
         null = i == L
         o_null = z_at + L
         if null:
@@ -285,33 +290,22 @@ def _kernel(M, Md, Jst, Jdst, dims, cols, block_sizes, block_count, offsets, siz
         dS = np.empty((r, n))
         if derivative:
             dA = Jdst[0:m]
-            dX = np.empty((m, r))
-            T = np.empty((m, r))
+            T = np.empty((m, r))  # dA2 − dA1 X
             for a in range(m):
                 for b in range(r):
                     s = dA[a, rest[b]]
                     for p in range(m):
                         s -= dA[a, c[p]] * X[p, b]
                     T[a, b] = s
-            _mul(A1inv, T, dX)
+            dX = _prod(A1inv, T)
             for b in range(r):
                 for a in range(m):
                     dZ[b, c[a]] = -dX[a, b]
-            dZM = np.empty((r, n))
-            _mul(dZ, M, dZM)
-            tmp = np.empty((r, n))
-            _mul(Z, Md, tmp)
-            dZM += tmp
-            dW = np.empty((r, r))
-            _mul(dZM, Z.T, dW)
-            dW2 = np.empty((r, r))
-            _mul(ZM, dZ.T, dW2)
-            dW += dW2
-            _mul(dW, S, tmp)
-            tmp2 = dZM - tmp
+            dZM = _prod(dZ, M) + _prod(Z, Md)
+            dW = _prod(dZM, Z.T) + _prod(ZM, dZ.T)
             if null:
                 dS = buf[offsets[o_null + 3] : offsets[o_null + 3] + r * n].reshape((r, n))
-            _mul(Winv, tmp2, dS)
+            _mul(Winv, dZM - _prod(dW, S), dS)
         if null:
             WinvZ = buf[offsets[o_null + 2] : offsets[o_null + 2] + r * n].reshape((r, n))
             _mul(Winv, Z, WinvZ)
@@ -320,35 +314,22 @@ def _kernel(M, Md, Jst, Jdst, dims, cols, block_sizes, block_count, offsets, siz
         d = dims[i]
         J = Jst[m : m + d]
         JMinv, Jpinv, Lam, s_at, Jbar, Jbar_dot = level_slots(i, d)
-        K = np.empty((d, r))
-        _mul(J, Z.T, K)
-        KW = np.empty((d, r))
-        _mul(K, Winv, KW)
-        _mul(K, S, Jbar)
-        _mul(KW, Z, JMinv)
-        Linv = np.empty((d, d))
-        _mul(KW, K.T, Linv)
-        JMinv_raw = np.empty((d, n))
-        _mul(J, Minv, JMinv_raw)
+        K = _prod(J, Z.T)  # (n_i, r)
+        KW = _prod(K, Winv)  # (n_i, r)
+        _mul(K, S, Jbar)  # eq 6
+        _mul(KW, Z, JMinv)  # J̄_i M⁻¹ = J_i Zᵀ W⁻¹ Z
         sig = _level_lambda(
-            Linv, J, JMinv_raw, False, block_sizes[bstart : bstart + block_count[i]],
-            sigma_start, rank_tol, Lam, work,
+            _prod(KW, K.T), J, _prod(J, Minv), False,
+            block_sizes[bstart : bstart + block_count[i]], sigma_start, rank_tol, Lam, work,
         )  # fmt: skip
         if sig < 0.0:
             return LEVEL_NEAR_SINGULAR, buf
         buf[s_at] = sig
         bstart += block_count[i]
         if with_dots:
-            Jd = Jdst[m : m + d]
-            dK = np.empty((d, r))
-            _mul(Jd, Z.T, dK)
-            dK2 = np.empty((d, r))
-            _mul(J, dZ.T, dK2)
-            dK += dK2
+            dK = _prod(Jdst[m : m + d], Z.T) + _prod(J, dZ.T)  # (n_i, r)
             _mul(dK, S, Jbar_dot)
-            tmp3 = np.empty((d, n))
-            _mul(K, dS, tmp3)
-            Jbar_dot += tmp3
+            Jbar_dot += _prod(K, dS)
         _mul(JMinv.T, Lam, Jpinv)
         m += d
     return OK, buf
