@@ -272,3 +272,86 @@ def test_observer_kernel_matches_the_numpy_step(discretisation):
         want = obs.reference_step(memory, dyn, tau, contact)
         assert got.shape == want.shape
         assert np.abs(got - want).max() <= 1e-12 * max(1.0, np.abs(want).max())
+
+
+@needs_jit
+@pytest.mark.parametrize("case", ["case2", "case3"])
+def test_task_hierarchy_port_runs_the_kernel_and_matches_the_reference(case, monkeypatch):
+    """TaskHierarchy's `hierarchy` output, at moving states near the paper's q_d, takes the
+    kernel (status OK every tick) and equals the snapshot computed with the numpy reference:
+    every level's arrays, σ, the biases J̄̇_i q̇ and the task velocities, to 1e-10."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from drake_prioctl.builder import make_tasks
+    from drake_prioctl.models import PAPER_Q, add_robot
+    from drake_prioctl.scenarios import load_scenario, resolved
+    from drake_prioctl.systems.controller import ArmDynamicsSystem, TaskHierarchy
+
+    scenario = resolved(load_scenario(case))
+    plant = MultibodyPlant(1e-3)
+    add_robot(plant, "lwr4plus")
+    plant.Finalize()
+    dut = TaskHierarchy(
+        plant=plant,
+        levels=make_tasks(plant, scenario),
+        q_reference=scenario.q_initial,
+        method=scenario.hierarchy.method,
+        damping=scenario.hierarchy.damping,
+        sigma_start=scenario.hierarchy.singular_start,
+        sigma_end=scenario.hierarchy.singular_end,
+    )
+    dynamics = ArmDynamicsSystem(plant=plant)
+    statuses = []
+    run = hierarchy_kernel._run
+
+    def recording_run(*args):
+        out = run(*args)
+        statuses.append(out[0])
+        return out
+
+    monkeypatch.setattr(hierarchy_kernel, "_run", recording_run)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = np.r_[np.asarray(PAPER_Q) + 0.1 * rng.standard_normal(7), rng.standard_normal(7)]
+        dctx = dynamics.CreateDefaultContext()
+        dynamics.GetInputPort("state_estimated").FixValue(dctx, x)
+        dyn = dynamics.GetOutputPort("arm_dynamics").Eval(dctx)
+        got = dut.compute(dyn)
+        with monkeypatch.context() as m:
+            m.setattr(hierarchy_kernel, "prioritize", reference.prioritize)
+            want = dut.compute(dyn)
+        ctx = dut.CreateDefaultContext()
+        dut.GetInputPort("arm_dynamics").FixValue(ctx, AbstractValue.Make(dyn))
+        through_port = dut.GetOutputPort("hierarchy").Eval(ctx)
+        for snap in (got, through_port):
+            assert_same_hierarchy(snap.hierarchy, want.hierarchy)
+            for a, b in zip(snap.bias + snap.xdot_bar, want.bias + want.xdot_bar, strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+    assert statuses == [hierarchy_kernel.OK] * 10
+
+
+@pytest.mark.slow
+def test_a_fresh_cache_compiles_once_and_says_so(tmp_path):
+    """With an empty NUMBA_CACHE_DIR the first process compiles the kernels and says so on
+    stderr; the second loads them from that folder without the notice."""
+    code = (
+        "import numpy as np\n"
+        "from drake_prioctl import hierarchy_kernel, jit, observer_kernel\n"
+        "assert hierarchy_kernel._warm_up() and observer_kernel.available()\n"
+        "print(jit.cache_dir())\n"
+    )
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("DRAKE_PRIOCTL_JIT", None)
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT
+        )
+        for _ in range(2)
+    ]
+    for out in runs:
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.strip() == str(tmp_path / "cache")
+    assert "compiling the controller kernels (once per machine" in runs[0].stderr
+    assert "compiling" not in runs[1].stderr
+    assert any((tmp_path / "cache").rglob("*.nbi"))
