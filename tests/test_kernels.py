@@ -355,3 +355,11 @@ def test_a_fresh_cache_compiles_once_and_says_so(tmp_path):
     assert "compiling the controller kernels (once per machine" in runs[0].stderr
     assert "compiling" not in runs[1].stderr
     assert any((tmp_path / "cache").rglob("*.nbi"))
+
+
+def test_dispatch_has_the_reference_signature():
+    """`hierarchy_kernel.prioritize` takes exactly the arguments (names, kinds, defaults) of
+    `hierarchy.prioritize`, so either can stand for the other."""
+    import inspect
+
+    assert inspect.signature(hierarchy_kernel.prioritize) == inspect.signature(reference.prioritize)
