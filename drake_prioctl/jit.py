@@ -78,6 +78,14 @@ def _setup():
 
 
 _numba, _cache_dir, _disabled_because = _setup()
+if _numba is None and not _disabled_because.startswith(ENV_SWITCH):
+    warnings.warn(
+        f"drake-prioctl: the compiled controller kernels are off ({_disabled_because}); using "
+        f"the numpy path (same results, slower). Install numba, or set {ENV_SWITCH}=0 to "
+        "silence this",
+        RuntimeWarning,
+        stacklevel=2,
+    )
 _lock = threading.Lock()
 _noticed = False
 

@@ -363,3 +363,31 @@ def test_dispatch_has_the_reference_signature():
     import inspect
 
     assert inspect.signature(hierarchy_kernel.prioritize) == inspect.signature(reference.prioritize)
+
+
+def test_numpy_path_with_one_warning_when_numba_is_missing():
+    """Without an importable numba, importing the kernels warns once, naming the cause, and the
+    dispatch and the observer take the numpy path."""
+    code = (
+        "import sys, warnings\n"
+        "class NoNumba:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'numba' or name.startswith('numba.'):\n"
+        "            raise ImportError('numba blocked for the test')\n"
+        "sys.meta_path.insert(0, NoNumba())\n"
+        "warnings.simplefilter('always')\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    from drake_prioctl import hierarchy_kernel, jit, observer_kernel\n"
+        "assert not jit.enabled() and not observer_kernel.available()\n"
+        "assert len(caught) == 1, [str(w.message) for w in caught]\n"
+        "print(caught[0].message)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={k: v for k, v in os.environ.items() if k != "DRAKE_PRIOCTL_JIT"},
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "numba could not be imported" in out.stdout and "numpy path" in out.stdout
