@@ -369,7 +369,6 @@ class _Plan:
         sizes = [tuple(b) for b in blocks] if blocks is not None else [(d,) for d in dims]
         self.block_sizes = np.array([s for b in sizes for s in b], dtype=np.int64)
         self.block_count = np.array([len(b) for b in sizes], dtype=np.int64)
-        L = len(dims)
         offsets = []
         at = 0
 
@@ -389,11 +388,10 @@ class _Plan:
         r = n - m
         for count in (r * n, r * r, r * n, r * n):  # S, W, W⁻¹Z, dS
             take(count)
-        del L
         self.offsets = np.array(offsets, dtype=np.int64)
         self.size = at
         self.flags = np.array([int(with_dots), int(nullspace_dot)], dtype=np.int64)
-        self.views = {(w, d): self._views(w, d) for w in (False, True) for d in (False, True)}
+        self.views = self._views(with_dots, nullspace_dot)
 
     def _views(self, with_dots, nullspace_dot):
         """Per level, the (start, stop, shape) of each array in the buffer (None: not there)."""
@@ -431,9 +429,9 @@ class _Plan:
         )
         return tuple(tasks), tuple(Zs), null, spec(o[0], n, n)
 
-    def unpack(self, buf, Js, Jds, with_dots, nullspace_dot) -> Hierarchy:
+    def unpack(self, buf, Js, Jds, with_dots) -> Hierarchy:
         """The `Hierarchy` of the buffer: views into it, level 1 sharing J_1 and J̇_1."""
-        tasks, zs, null, minv = self.views[with_dots, nullspace_dot]
+        tasks, zs, null, minv = self.views
         levels = []
         for Jbar, Jpinv, Lam, Jbar_dot, JMinv, sig in tasks:
             levels.append(
@@ -573,7 +571,7 @@ def prioritize(
         except TypeError:  # unhashable columns or blocks: not a fixed set-up
             status = None
     if status == OK:
-        return plan.unpack(buf, jacobians, jacobian_dots, with_dots, nullspace_dot)
+        return plan.unpack(buf, jacobians, jacobian_dots, with_dots)
     return reference.prioritize(
         M,
         jacobians,
