@@ -73,7 +73,10 @@ def _install_and_run(wheel: Path, tmp_path: Path, *, deps: bool) -> None:
     assert install.returncode == 0, install.stderr[-3000:]
     work = tmp_path / "elsewhere"
     work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "DRAKE_PRIOCTL_JIT")}
+    # The installed copy compiles its own kernels (numba's cache is per source path): keep them
+    # in the test's folder, not in the user's cache.
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
     run = subprocess.run(
         [str(tmp_path / "venv" / "bin" / "drake-prioctl"), "run", "case3", "--duration", "0.5"],
         cwd=work,
@@ -83,6 +86,7 @@ def _install_and_run(wheel: Path, tmp_path: Path, *, deps: bool) -> None:
         env=env,
     )
     assert run.returncode == 0, run.stderr[-3000:]
+    assert "compiling the controller kernels" in run.stderr  # the installed kernels, compiled
     (metrics_path,) = work.glob("out/**/metrics.json")
     metrics = json.loads(metrics_path.read_text())
     assert metrics["duration_s"] > 0.49
