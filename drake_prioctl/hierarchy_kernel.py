@@ -34,7 +34,7 @@ from drake_prioctl import hierarchy as reference
 from drake_prioctl import jit
 from drake_prioctl.hierarchy import Hierarchy, Level
 
-__all__ = ["prioritize"]
+__all__ = ["prioritize", "warm_up"]
 
 # Status codes of the kernel: 0 done; otherwise why the tick goes to the reference.
 OK, SINGULAR_INVERSE, SPLIT_ILL_CONDITIONED, LEVEL_NEAR_SINGULAR = 0, 1, 2, 3
@@ -479,8 +479,12 @@ def _params(sigma_start, rank_tol, reselect_condition) -> np.ndarray:
     return p
 
 
-def _warm_up() -> bool:
-    """Compile (or load) the kernel on a 2-level 7-joint stack, once per process."""
+def warm_up() -> bool:
+    """Compile (or load from the cache) the kernel now, once per process, so that the first
+    control tick does not pay for it; False when the numpy path is in use. TaskHierarchy calls
+    it at construction."""
+    if _state["ready"] or not jit.enabled():
+        return _state["ready"] and jit.enabled()
 
     def call():
         rng = np.random.default_rng(0)
@@ -551,7 +555,7 @@ def prioritize(
         or type(columns) is not tuple
         or not all(columns)
         or (M_dot is None) != (jacobian_dots is None)
-        or not (_state["ready"] or (jit.enabled() and _warm_up()))
+        or not (_state["ready"] or warm_up())
     ):
         status = None
     else:

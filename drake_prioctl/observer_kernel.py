@@ -70,13 +70,17 @@ def available() -> bool:
             return False
         n = 7
         z, M = np.zeros(n), np.eye(n)
-        _state["ready"] = jit.first_call(
-            "the observer kernel",
-            lambda: (
-                _step(np.zeros(1 + 4 * n + n * n), M, z, M, z, z, z, z, z + 1.0, 1e-3, True),
-                _step(np.zeros(1 + 4 * n + n * n), M, z, M, z, z, z, z, z + 1.0, 1e-3, False),
-            ),
-        )
+        # The memory read from a Context is read-only, one from a caller may not be: numba
+        # compiles a variant for each, so both are made here.
+        frozen = np.zeros(1 + 4 * n + n * n)
+        frozen.flags.writeable = False
+
+        def call():
+            for memory in (frozen, frozen.copy()):
+                for trapezoidal in (True, False):
+                    _step(memory, M, z, M, z, z, z, z, z + 1.0, 1e-3, trapezoidal)
+
+        _state["ready"] = jit.first_call("the observer kernel", call)
     return _state["ready"] and jit.enabled()
 
 

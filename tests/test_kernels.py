@@ -338,7 +338,7 @@ def test_a_fresh_cache_compiles_once_and_says_so(tmp_path):
     code = (
         "import numpy as np\n"
         "from drake_prioctl import hierarchy_kernel, jit, observer_kernel\n"
-        "assert hierarchy_kernel._warm_up() and observer_kernel.available()\n"
+        "assert hierarchy_kernel.warm_up() and observer_kernel.available()\n"
         "print(jit.cache_dir())\n"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))

@@ -229,6 +229,7 @@ class TaskHierarchy(LeafSystem):
         self._sigma["blocks"] = tuple(tuple(t.dim for t in level) for level in self._levels)
         reference = prioritize(M, jacobians, method=method, damping=self._damping, **self._sigma)
         self._columns = reference.columns
+        hierarchy_kernel.warm_up()  # compile or load the compiled eqs 6–15 now, not in a tick
         #: Each task level's relative σ_min at `q_reference` (1.0 when not measured).
         self.reference_sigma = tuple(float(level.sigma) for level in reference.levels[:-1])
         self._dynamics_input = self.DeclareAbstractInputPort(

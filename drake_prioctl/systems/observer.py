@@ -92,6 +92,7 @@ class MomentumObserver(LeafSystem):
         self._trapezoidal = discretisation == "trapezoidal"
         self.gain = K
         self.discretisation = discretisation
+        observer_kernel.available()  # compile or load the compiled step now, not in a tick
 
         self._dynamics_input = self.DeclareAbstractInputPort(
             "arm_dynamics", AbstractValue.Make(None)
