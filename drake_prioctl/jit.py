@@ -2,7 +2,7 @@
 
 The kernels (`hierarchy_kernel`, `observer_kernel`) are plain Python functions of arrays,
 compiled by numba (``njit(cache=True)``) the first time they are called. The compiled code is
-kept on disk, so the compile (~7 s on a loaded 2-core machine) happens once per machine and later
+kept on disk, so the compile (~8 s on a loaded 2-core machine) happens once per machine and later
 processes load it in a fraction of a second. Where it goes:
 
 1. ``$NUMBA_CACHE_DIR`` when set, else ``$XDG_CACHE_HOME/drake-prioctl/numba`` (by default
