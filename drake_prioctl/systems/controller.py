@@ -22,6 +22,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
+from drake_prioctl import hierarchy_kernel
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, uncovered
 from drake_prioctl.systems.joint_limits import limit_torque_of
@@ -228,6 +229,7 @@ class TaskHierarchy(LeafSystem):
         self._sigma["blocks"] = tuple(tuple(t.dim for t in level) for level in self._levels)
         reference = prioritize(M, jacobians, method=method, damping=self._damping, **self._sigma)
         self._columns = reference.columns
+        hierarchy_kernel.warm_up()  # compile or load the compiled eqs 6–15 now, not in a tick
         #: Each task level's relative σ_min at `q_reference` (1.0 when not measured).
         self.reference_sigma = tuple(float(level.sigma) for level in reference.levels[:-1])
         self._dynamics_input = self.DeclareAbstractInputPort(
@@ -291,7 +293,7 @@ class TaskHierarchy(LeafSystem):
                 lambda c: [self._jacobian(level, c) for level in self._levels],
                 lambda: [np.zeros_like(J) for J in jacobians],
             )
-        hierarchy = prioritize(
+        hierarchy = hierarchy_kernel.prioritize(  # compiled on its path, else the reference
             dynamics.M,
             jacobians,
             M_dot=M_dot,
