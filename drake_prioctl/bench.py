@@ -40,6 +40,7 @@ from drake_prioctl.scenarios import (
     resolved,
 )
 from drake_prioctl.scene import add_scene, make_model_plant
+from drake_prioctl.systems.safety import SingularityMonitor
 
 IDC_KP = 900.0  # [1/s^2]
 IDC_KD = 60.0  # [1/s]
@@ -176,36 +177,59 @@ def levels_scenario(count: int) -> Scenario:
 
 
 def _controller_updates(built: BuiltScenario, root) -> list:
-    """(system, context) of every system with periodic discrete updates, the plant excepted:
-    the observer, the force integrals, the limiter, the supervisor, the sensing path ..."""
+    """(update, system, context) of every controller system's per-tick update, the plant
+    excepted: the periodic discrete ones (the observer, the force integrals, the limiter, the
+    supervisor, the sensing path ...) and the singularity monitor's unrestricted one, which
+    it also declares as a forced event so that it can be timed here."""
     out = []
     for system in built.diagram.GetSystems():
-        if system is built.plant or system.GetUniquePeriodicDiscreteUpdateAttribute() is None:
+        if system is built.plant:
             continue
-        out.append((system, system.GetMyContextFromRoot(root)))
+        ctx = system.GetMyContextFromRoot(root)
+        if system.GetUniquePeriodicDiscreteUpdateAttribute() is not None:
+            out.append((system, ctx, None))
+        elif isinstance(system, SingularityMonitor):
+            out.append((system, ctx, system.CreateDefaultContext()))  # receives the update
     return out
+
+
+def initialized_context(built: BuiltScenario):
+    """A context of the diagram at rest at q_initial after its initialization events, as a
+    simulation starts: the observer holds p(0), so its update is its step."""
+    ctx = built.diagram.CreateDefaultContext()
+    built.plant.SetPositions(
+        built.plant.GetMyMutableContextFromRoot(ctx), np.asarray(built.scenario.q_initial)
+    )
+    built.diagram.ExecuteInitializationEvents(ctx)
+    return ctx
 
 
 def tick_at_states(built: BuiltScenario, samples: int = 400, seed: int = 0) -> np.ndarray:
     """Times [µs] of one whole controller tick at seeded random states near q_initial: the
-    torque that drives the plant, then every controller system's periodic update (observer,
-    force integral, limiter, supervisor, sensing), each tick starting cold from a new state —
-    the controller's share of a step, without the plant's."""
-    ctx = built.diagram.CreateDefaultContext()
+    torque that drives the plant, then every controller system's update (observer, force
+    integral, limiter, supervisor, singularity monitor, sensing), each tick starting cold from
+    a new state — the controller's share of a step, without the plant's.
+
+    The context's initialization events run first, as in a simulation: without them the
+    observer would time its initialization instead of its step."""
+    ctx = initialized_context(built)
     plant_ctx = built.plant.GetMyMutableContextFromRoot(ctx)
+    q0 = np.asarray(built.scenario.q_initial)
     port = _actuation_source(built)
     port_ctx = port.get_system().GetMyContextFromRoot(ctx)
     updates = _controller_updates(built, ctx)
     rng = np.random.default_rng(seed)
-    q0 = np.asarray(built.scenario.q_initial)
     times = []
     for _ in range(samples):
         x = np.r_[q0 + 0.05 * rng.standard_normal(q0.size), 0.2 * rng.standard_normal(q0.size)]
         built.plant.SetPositionsAndVelocities(plant_ctx, x)
         t0 = time.perf_counter()
         port.Eval(port_ctx)
-        for system, system_ctx in updates:
-            system.EvalUniquePeriodicDiscreteUpdate(system_ctx)
+        for system, system_ctx, scratch in updates:
+            if scratch is None:
+                system.EvalUniquePeriodicDiscreteUpdate(system_ctx)
+            else:
+                system.CalcForcedUnrestrictedUpdate(system_ctx, scratch.get_mutable_state())
         times.append(time.perf_counter() - t0)
     return np.asarray(times[10:]) * 1e6
 

@@ -8,6 +8,7 @@ from drake_prioctl.bench import (
     _actuation_source,
     bench_case,
     idc_diagram,
+    initialized_context,
     levels_scenario,
     tick_at_states,
 )
@@ -51,3 +52,29 @@ def test_levels_scenario_builds(count):
     built = build_scenario(levels_scenario(count))
     assert len([k for k in built.systems if k.startswith("level_")]) == count
     assert np.all(np.isfinite(tick_at_states(built, samples=20)))
+
+
+def test_tick_covers_every_controller_update():
+    """The tick times the update of every controller system that has one — the singularity
+    monitor's unrestricted update included — and the observer's step, not its initialization
+    (the context's initialization events run first)."""
+    from drake_prioctl.bench import _controller_updates
+
+    built = build_scenario(load_scenario("case3"))
+    ctx = built.diagram.CreateDefaultContext()
+    names = {system.get_name() for system, _, _ in _controller_updates(built, ctx)}
+    assert {"observer", "limiter", "supervisor", "singularity"} <= names
+    monitor = built.systems["singularity"]
+    monitor_ctx = monitor.GetMyContextFromRoot(ctx)
+    scratch = monitor.CreateDefaultContext()
+    monitor.CalcForcedUnrestrictedUpdate(monitor_ctx, scratch.get_mutable_state())
+    # The forced event is the periodic update: the same discrete state comes out.
+    periodic = monitor.CreateDefaultContext()
+    monitor._update(monitor_ctx, periodic.get_mutable_state())
+    np.testing.assert_array_equal(
+        scratch.get_discrete_state_vector().value(), periodic.get_discrete_state_vector().value()
+    )
+    observer = built.systems["observer"]
+    memory = observer.GetMyContextFromRoot(initialized_context(built))
+    memory = memory.get_discrete_state_vector().value()
+    assert memory[0] == 1.0  # initialized: the timed update is the observer's step

@@ -5,7 +5,13 @@ The per-tick math is in pure numpy functions (`limit_torque`), which the LeafSys
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    EventStatus,
+    LeafSystem,
+    ValueProducer,
+)
 
 from drake_prioctl.errors import ConfigError
 
@@ -498,6 +504,9 @@ class SingularityMonitor(LeafSystem):
         self._memory = self.DeclareDiscreteState(3 * self._levels)
         self._closed = self.DeclareAbstractState(AbstractValue.Make(()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(float(time_step), 0.0, self._update)
+        # The same update as a forced event, which a simulation never triggers: `bench` times
+        # the tick's updates with it (pydrake offers no call for one periodic unrestricted event).
+        self.DeclareForcedUnrestrictedUpdateEvent(self._forced_update)
         self.DeclareVectorOutputPort(
             "relative_sigma_estimated",
             self._levels,
@@ -526,6 +535,10 @@ class SingularityMonitor(LeafSystem):
         memory = context.get_discrete_state(self._memory).get_value()
         closed = context.get_abstract_state(self._closed).get_value()
         output.set_value(event_list(closed, memory, context.get_time()))
+
+    def _forced_update(self, context: Context, state) -> EventStatus:
+        self._update(context, state)
+        return EventStatus.Succeeded()
 
     def _update(self, context: Context, state) -> None:
         memory = context.get_discrete_state(self._memory).get_value()
