@@ -185,7 +185,8 @@ def add_controller(
     share = dict(torque_limit=effort if bounded else None, torque_share=1.0 / (len(levels) + 1))
     needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
     dynamics = builder.AddNamedSystem(
-        "dynamics", ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot)
+        "dynamics",
+        ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot, stack=task_hierarchy.stack),
     )
     systems["dynamics"] = dynamics
     hierarchy = builder.AddNamedSystem("hierarchy", task_hierarchy)

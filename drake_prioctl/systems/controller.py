@@ -26,7 +26,7 @@ from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, uncovered
 from drake_prioctl.systems.joint_limits import limit_torque_of
 from drake_prioctl.systems.safety import headroom, within
-from drake_prioctl.tasks import TaskKinematics
+from drake_prioctl.tasks import StackKinematics, TaskKinematics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +34,10 @@ class ArmDynamics:
     """The robot's dynamics at one state, in Drake's sign convention.
 
     Eq 1's C q̇ is `Cv` (CalcBiasTerm) and its g is −`tau_g` (CalcGravityGeneralizedForces).
+    With a task stack (`ArmDynamicsSystem(stack=...)`) it also carries the stack's kinematics,
+    computed on the same plant contexts as M and Ṁ: `stack` is the StackKinematics they come
+    from, `task_jacobians` its J_i at x, `task_kinematics` its TaskKinematics at x and
+    `task_jacobian_dots` the J̇_i along q̇ (when the stack asks for derivatives).
     """
 
     q: np.ndarray  # (nq,)
@@ -42,20 +46,38 @@ class ArmDynamics:
     Cv: np.ndarray  # (nv,)
     tau_g: np.ndarray  # (nv,)
     M_dot: np.ndarray | None = None  # (nv, nv) Ṁ along q̇, when asked for
+    stack: StackKinematics | None = None
+    task_jacobians: list | None = None  # per level, (n_i, nv)
+    task_kinematics: tuple | None = None  # per level, per task, TaskKinematics
+    task_jacobian_dots: list | None = None  # per level, (n_i, nv)
+
+
+#: The largest joint step [rad] of the finite difference along q̇ (see derivative_along_velocity).
+STEP = 1e-6
 
 
 def derivative_along_velocity(plant: MultibodyPlant, contexts, q, v, evaluate, at_rest):
     """The time derivative of `evaluate` along q(t) = q + t q̇, by a central difference.
 
     `evaluate` maps a plant context (positions set) to an array or a list of arrays; `contexts`
-    are two scratch contexts, overwritten with q ± ε q̇, ε making the largest joint step 1e-6 rad.
+    are two scratch contexts, overwritten with q ± ε q̇, ε making the largest joint step `STEP`.
     At rest the derivative is zero and `at_rest()` is returned. Drake gives C q̇ and J̇ q̇ but not
-    Ṁ or the matrices J̇: both come from here.
+    Ṁ or the matrices J̇: both come from here (`ArmDynamicsSystem` asks for all of them in one
+    call, so they share the two contexts and their position kinematics).
+
+    Why central (measured on drake 1.51.1, the LWR with tool, 50 random states, against Ṁ and
+    J̇ of Drake's AutoDiffXd plant, which is exact but costs 110–280 µs): the central difference
+    with `STEP` = 1e-6 rad is within 2e-9 of Ṁ and 1.2e-9 of J̇ (relative to their largest
+    entry). A one-sided difference reusing M and J_i at x saves one SetPositions, one M and the
+    J_i (11–15 µs of the tick) but is O(ε): at its best step (3e-8 rad) within 1.3e-7 of Ṁ and
+    6e-8 of J̇, and it moved the shipped cases' metrics by up to 1.6e-6 relative (case2's
+    1.7e-10 m final error of its level-2 task; 1e-7 elsewhere), past the 1e-6 the metrics are
+    held to. So the central difference stays.
     """
-    speed = float(np.max(np.abs(v))) if v.size else 0.0
+    speed = float(np.abs(v).max()) if v.size else 0.0
     if speed <= 1e-12:
         return at_rest()
-    eps = 1e-6 / speed
+    eps = STEP / speed
     plus, minus = contexts
     plant.SetPositions(plus, q + eps * v)
     plant.SetPositions(minus, q - eps * v)
@@ -66,23 +88,46 @@ def derivative_along_velocity(plant: MultibodyPlant, contexts, q, v, evaluate, a
 
 
 def compute_arm_dynamics(
-    plant: MultibodyPlant, x: np.ndarray, contexts, with_M_dot: bool = False
+    plant: MultibodyPlant,
+    x: np.ndarray,
+    contexts,
+    with_M_dot: bool = False,
+    stack: StackKinematics | None = None,
 ) -> ArmDynamics:
     """ArmDynamics at state x, using three scratch plant contexts (overwritten here).
 
     Ṁ comes from `derivative_along_velocity` of M: one direction, two mass matrices, 1e-9
-    relative accuracy.
+    relative accuracy. With a `stack`, its kinematics at x and (when it asks) its J̇_i come
+    from the same contexts: the ± pair evaluates M and every J_i together.
     """
     ctx, ctx_plus, ctx_minus = contexts
     nq = plant.num_positions()
     plant.SetPositionsAndVelocities(ctx, x)
     q, v = x[:nq], x[nq:]
     M = plant.CalcMassMatrix(ctx)
-    M_dot = None
-    if with_M_dot:
-        M_dot = derivative_along_velocity(
-            plant, (ctx_plus, ctx_minus), q, v, plant.CalcMassMatrix, lambda: np.zeros_like(M)
+    jacobians = kinematics = None
+    if stack is not None:
+        jacobians, kinematics = stack.kinematics(plant, ctx)
+    derive_J = stack is not None and stack.derivatives
+    M_dot = jacobian_dots = None
+    if with_M_dot or derive_J:
+
+        def evaluate(c):
+            return [plant.CalcMassMatrix(c), *(stack.jacobians(plant, c) if derive_J else ())]
+
+        dots = derivative_along_velocity(
+            plant,
+            (ctx_plus, ctx_minus),
+            q,
+            v,
+            evaluate,
+            lambda: [
+                np.zeros_like(M),
+                *([np.zeros_like(J) for J in jacobians] if derive_J else ()),
+            ],
         )
+        M_dot = dots[0] if with_M_dot else None
+        jacobian_dots = dots[1:] if derive_J else None
     return ArmDynamics(
         q=q,
         v=v,
@@ -90,6 +135,10 @@ def compute_arm_dynamics(
         Cv=plant.CalcBiasTerm(ctx),
         tau_g=plant.CalcGravityGeneralizedForces(ctx),
         M_dot=M_dot,
+        stack=stack,
+        task_jacobians=jacobians,
+        task_kinematics=kinematics,
+        task_jacobian_dots=jacobian_dots,
     )
 
 
@@ -99,6 +148,13 @@ class ArmDynamicsSystem(LeafSystem):
     The observer, the hierarchy and the compensation all read this one port, so the dynamics are
     computed once per tick. The plant contexts held here are scratch space, overwritten before
     every use: the system has no hidden state.
+
+    Every pydrake query of the tick is made here, on three plant contexts: x, and x ± ε q̇ for
+    the derivatives. With `stack` (the `TaskHierarchy.stack` of the diagram) the task
+    kinematics at x and the J̇_i go into `arm_dynamics` too, computed on the same contexts as M
+    and Ṁ (a context caches its position kinematics, so M and every Jacobian on it share
+    them); `TaskHierarchy` then only does the math of eqs 6–15. Without it, `TaskHierarchy`
+    queries its own contexts: each system still works alone.
 
     .. pydrake_system::
 
@@ -111,11 +167,19 @@ class ArmDynamicsSystem(LeafSystem):
     Args:
         plant: finalized plant of the robot.
         with_M_dot: also compute Ṁ (the trapezoidal observer and levels below the first need it).
+        stack: the task stack whose kinematics to compute with the dynamics, or None.
     """
 
-    def __init__(self, *, plant: MultibodyPlant, with_M_dot: bool = True):
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        with_M_dot: bool = True,
+        stack: StackKinematics | None = None,
+    ):
         super().__init__()
         self._plant = plant
+        self._stack = stack
         self._contexts = tuple(plant.CreateDefaultContext() for _ in range(3))
         self._with_M_dot = bool(with_M_dot)
         self.with_M_dot = self._with_M_dot
@@ -131,7 +195,7 @@ class ArmDynamicsSystem(LeafSystem):
 
     def compute(self, x: np.ndarray) -> ArmDynamics:
         """The ArmDynamics at state x."""
-        return compute_arm_dynamics(self._plant, x, self._contexts, self._with_M_dot)
+        return compute_arm_dynamics(self._plant, x, self._contexts, self._with_M_dot, self._stack)
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.compute(self._state_input.Eval(context)))
@@ -144,7 +208,8 @@ class HierarchySnapshot:
     Args:
         dynamics: M, C q̇, τ_g at x(k).
         hierarchy: eqs 6–15 (hierarchy.levels[-1] is the null-space level).
-        kinematics: per task level, per task, its TaskKinematics.
+        kinematics: per task level, per task, its TaskKinematics (with its bias J̇ q̇ on level 1
+            only, None below: see StackKinematics).
         bias: per task level, J̄̇_i q̇, (n_i,).
         xdot_bar: per task level, ẋ̄_i = J̄_i q̇ (eq 9), (n_i,).
     """
@@ -218,11 +283,16 @@ class TaskHierarchy(LeafSystem):
         self._ctx_minus = plant.CreateDefaultContext()
         self._need_derivatives = len(self._levels) >= 2
         self.levels = self._levels
+        #: The stack's kinematics, each frame queried once; give it to the ArmDynamicsSystem
+        #: (`stack=`) to compute it there, on the contexts of M and Ṁ.
+        self.stack = StackKinematics(
+            plant=plant, levels=self._levels, derivatives=self._need_derivatives
+        )
         # Choose the Ott splits at the reference configuration and keep them.
         q_reference = np.asarray(q_reference, dtype=float)
         plant.SetPositions(self._ctx, q_reference)
         M = plant.CalcMassMatrix(self._ctx)
-        jacobians = [self._jacobian(level, self._ctx) for level in self._levels]
+        jacobians = self.stack.jacobians(plant, self._ctx)
         if self._sigma["sigma_start"] > 0.0:
             self._check_structural_rank(plant, q_reference, method)
         self._sigma["blocks"] = tuple(tuple(t.dim for t in level) for level in self._levels)
@@ -252,7 +322,7 @@ class TaskHierarchy(LeafSystem):
             try:
                 prioritize(
                     plant.CalcMassMatrix(ctx),
-                    [self._jacobian(level, ctx) for level in self._levels],
+                    self.stack.jacobians(plant, ctx),
                     method=method,
                     damping=self._damping,
                 )
@@ -264,33 +334,35 @@ class TaskHierarchy(LeafSystem):
             "depend on each other (not a singularity the handling could leave)"
         )
 
-    def _jacobian(self, level, context) -> np.ndarray:
-        return np.vstack([task.jacobian(self._plant, context) for task in level])
-
-    def compute(self, dynamics: ArmDynamics) -> HierarchySnapshot:
-        """The snapshot at the state of `dynamics` — the pure computation behind the port."""
-        plant, ctx = self._plant, self._ctx
-        q, v = dynamics.q, dynamics.v
+    def _kinematics(self, dynamics: ArmDynamics):
+        """(J_i, TaskKinematics, J̇_i or None) of the stack at the state of `dynamics`: from
+        `dynamics` when its ArmDynamicsSystem computed them (`stack=self.stack`), else here."""
+        if dynamics.stack is self.stack and (
+            dynamics.task_jacobian_dots is not None or not self._need_derivatives
+        ):
+            return dynamics.task_jacobians, dynamics.task_kinematics, dynamics.task_jacobian_dots
+        plant, ctx, q, v = self._plant, self._ctx, dynamics.q, dynamics.v
         plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
-        kinematics = tuple(
-            tuple(task.kinematics(plant, ctx) for task in level) for level in self._levels
-        )
-        jacobians = [np.vstack([k.J for k in level]) for level in kinematics]
-        M_dot = jacobian_dots = None
+        jacobians, kinematics = self.stack.kinematics(plant, ctx)
+        jacobian_dots = None
         if self._need_derivatives:
-            if dynamics.M_dot is None:
-                raise ConfigError(
-                    "arm_dynamics.M_dot", None, "Ṁ (ArmDynamicsSystem(with_M_dot=True))"
-                )
-            M_dot = dynamics.M_dot
             jacobian_dots = derivative_along_velocity(
                 plant,
                 (self._ctx_plus, self._ctx_minus),
                 q,
                 v,
-                lambda c: [self._jacobian(level, c) for level in self._levels],
+                lambda c: self.stack.jacobians(plant, c),
                 lambda: [np.zeros_like(J) for J in jacobians],
             )
+        return jacobians, kinematics, jacobian_dots
+
+    def compute(self, dynamics: ArmDynamics) -> HierarchySnapshot:
+        """The snapshot at the state of `dynamics` — the pure computation behind the port."""
+        v = dynamics.v
+        if self._need_derivatives and dynamics.M_dot is None:
+            raise ConfigError("arm_dynamics.M_dot", None, "Ṁ (ArmDynamicsSystem(with_M_dot=True))")
+        jacobians, kinematics, jacobian_dots = self._kinematics(dynamics)
+        M_dot = dynamics.M_dot if self._need_derivatives else None
         hierarchy = prioritize(
             dynamics.M,
             jacobians,
