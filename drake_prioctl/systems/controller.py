@@ -24,7 +24,7 @@ from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, uncovered
-from drake_prioctl.systems.joint_limits import limit_torque_of
+from drake_prioctl.systems.joint_limits import in_margins, limit_torque_of
 from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import StackKinematics, TaskKinematics
 
@@ -500,7 +500,6 @@ class TaskLevelController(LeafSystem):
         self._level = int(level)
         self._tasks = tuple(tasks)
         dims = [t.dim for t in self._tasks]
-        self._split = np.cumsum(dims)[:-1]
         self._slices = [slice(a - d, a) for a, d in zip(np.cumsum(dims), dims, strict=True)]
         self._compensate = bool(compensate)
         self._h = float(time_step)
@@ -560,7 +559,7 @@ class TaskLevelController(LeafSystem):
         only when the level has force tasks.
         """
         kinematics = snapshot.kinematics[self._level]
-        xdot_bar = np.split(snapshot.xdot_bar[self._level], self._split)
+        xdot_bar = [snapshot.xdot_bar[self._level][rows] for rows in self._slices]
         integrals = self._integrals(integral)
         slow = 1.0
         if self._slow_sigma > 0.0:  # near a singularity joint speeds grow as 1/σ: slow down
@@ -731,7 +730,7 @@ class NullSpaceImpedance(LeafSystem):
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
         spring = self.stiffness * q_tilde
-        if self._joint_limits is not None:
+        if self._joint_limits is not None and in_margins(dyn.q, *self._joint_limits[:3]):
             spring = spring + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
         f = Z @ (spring - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f

@@ -47,6 +47,13 @@ def activation(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: floa
     return lo2 - hi2, lo2 + hi2
 
 
+def in_margins(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: float) -> bool:
+    """Whether some joint is inside `margin` of a limit. When not, `activation` is exactly zero
+    (1 − d/margin ≤ 0 for d ≥ margin, clipped to 0), so its callers may skip it: the per-tick
+    fast path far from the limits."""
+    return bool(((q - lower) < margin).any() or ((upper - q) < margin).any())
+
+
 def limit_torque_of(
     q: np.ndarray,
     v: np.ndarray,
@@ -107,6 +114,8 @@ class JointLimitGuard(LeafSystem):
 
     def torque(self, dynamics) -> np.ndarray:
         """The guard's torque at the state of `dynamics` (an ArmDynamics), (nv,)."""
+        if not in_margins(dynamics.q, self._lower, self._upper, self._margin):
+            return np.zeros(self._lower.size)  # what limit_torque_of gives outside the margins
         damping = 2.0 * np.sqrt(self._stiffness * np.diag(dynamics.M))
         return limit_torque_of(
             dynamics.q, dynamics.v, self._lower, self._upper, self._margin, self._peak, damping

@@ -94,6 +94,12 @@ class PushSource(LeafSystem):
         self._plant_context = plant.CreateDefaultContext()
         self._pushes = tuple(pushes)
         self._bodies = tuple(plant.GetBodyByName(p.body) for p in pushes)
+        self._points = tuple(np.asarray(p.point, dtype=float) for p in pushes)
+        self._forces = tuple(np.asarray(p.force, dtype=float) for p in pushes)
+        self._spatial = tuple(np.r_[np.zeros(3), f] for f in self._forces)
+        self._full = tuple(self._force(k, 1.0) for k in range(len(pushes)))
+        self._zeros = np.zeros(plant.num_velocities())
+        self._windows = tuple((p.start, p.end, p) for p in pushes)
         self.pushes = self._pushes
         self._state_input = self.DeclareVectorInputPort(
             "state", plant.num_positions() + plant.num_velocities()
@@ -118,38 +124,49 @@ class PushSource(LeafSystem):
         """The pushes acting at time t with their scale, (push, s) with s > 0."""
         return [(p, s) for p in self._pushes if (s := p.scale(t)) > 0.0]
 
+    def _scales(self, t: float) -> list[tuple[int, float]]:
+        """(index, scale) of each push acting at time t."""
+        return [
+            (k, s)
+            for k, (start, end, p) in enumerate(self._windows)
+            if start < t < end and (s := p.scale(t)) > 0.0
+        ]
+
+    def _force(self, k: int, s: float) -> ExternallyAppliedSpatialForce:
+        """Push k at scale s, as the plant reads it."""
+        f = ExternallyAppliedSpatialForce()
+        f.body_index = self._bodies[k].index()
+        f.p_BoBq_B = self._points[k]
+        f.F_Bq_W = SpatialForce(s * self._spatial[k])  # [τ; f] = [0; s F]
+        return f
+
     def _calc_spatial_forces(self, context: Context, output: AbstractValue) -> None:
-        t = context.get_time()
-        forces = []
-        for push, body in zip(self._pushes, self._bodies, strict=True):
-            s = push.scale(t)
-            if s <= 0.0:
-                continue
-            f = ExternallyAppliedSpatialForce()
-            f.body_index = body.index()
-            f.p_BoBq_B = np.asarray(push.point, dtype=float)
-            f.F_Bq_W = SpatialForce(tau=np.zeros(3), f=s * np.asarray(push.force, dtype=float))
-            forces.append(f)
-        output.set_value(forces)
+        # Between pushes the list is empty and at full strength each force is the one built at
+        # construction (never modified): only the ramps build a force per tick.
+        output.set_value(
+            [
+                self._full[k] if s == 1.0 else self._force(k, s)
+                for k, s in self._scales(context.get_time())
+            ]
+        )
 
     def _calc_generalized_force(self, context: Context, output) -> None:
-        t = context.get_time()
+        active = self._scales(context.get_time())
+        if not active:
+            output.SetFromVector(self._zeros)
+            return
         plant, ctx = self._plant, self._plant_context
         tau = np.zeros(plant.num_velocities())
-        if self.active(t):
-            plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
-            world = plant.world_frame()
-            for push, body in zip(self._pushes, self._bodies, strict=True):
-                s = push.scale(t)
-                if s <= 0.0:
-                    continue
-                Jv = plant.CalcJacobianTranslationalVelocity(
-                    ctx,
-                    JacobianWrtVariable.kV,
-                    body.body_frame(),
-                    np.asarray(push.point, dtype=float),
-                    world,
-                    world,
-                )
-                tau += Jv.T @ (s * np.asarray(push.force, dtype=float))
+        plant.SetPositionsAndVelocities(ctx, self._state_input.Eval(context))
+        world = plant.world_frame()
+        for k, s in active:
+            Jv = plant.CalcJacobianTranslationalVelocity(
+                ctx,
+                JacobianWrtVariable.kV,
+                self._bodies[k].body_frame(),
+                self._points[k],
+                world,
+                world,
+            )
+            tau += Jv.T @ (s * self._forces[k])
         output.SetFromVector(tau)

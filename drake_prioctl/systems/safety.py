@@ -131,6 +131,7 @@ class TorqueLimiter(LeafSystem):
         if not np.all(np.isfinite(self._rate)) or np.any(self._rate < 0):
             raise ConfigError("limits.rate", list(rate), f"{n} non-negative limits")
         self._step = self._rate * float(time_step)  # the largest change in one tick [Nm]
+        self._all_rated = bool(np.all(self._step > 0.0))
         self._h = float(time_step)
         self.effort = self._effort
         self.rate = self._rate
@@ -172,8 +173,10 @@ class TorqueLimiter(LeafSystem):
         n = self._effort.size
         lo, hi = -self._effort, self._effort.copy()
         if previous[n] > 0.5:
-            rated = self._step > 0.0
             tau = previous[:n]
+            if self._all_rated:  # the usual case: no np.where needed, the same bounds
+                return np.maximum(lo, tau - self._step), np.minimum(hi, tau + self._step)
+            rated = self._step > 0.0
             lo = np.where(rated, np.maximum(lo, tau - self._step), lo)
             hi = np.where(rated, np.minimum(hi, tau + self._step), hi)
         return lo, hi
@@ -181,8 +184,9 @@ class TorqueLimiter(LeafSystem):
     def _inputs(self, context: Context):
         weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
         base = self._base.Eval(context)
-        terms = [weight * p.Eval(context) for p in self._terms]
-        return base, terms
+        if weight == 1.0:  # the tasks run (1 · τ is τ): no product
+            return base, [p.Eval(context) for p in self._terms]
+        return base, [weight * p.Eval(context) for p in self._terms]
 
     def _calc_limited(self, context: Context, value) -> None:
         base, terms = self._inputs(context)
@@ -369,6 +373,7 @@ class SafetySupervisor(LeafSystem):
             approach_tolerance=float(approach_tolerance),
         )
         self.effort = self._effort
+        self._engage = float(engage)
         self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
         self._residual = self.DeclareVectorInputPort("external_generalized_force_estimated", n)
         initial = np.zeros(_HOLD + n)
@@ -417,14 +422,20 @@ class SafetySupervisor(LeafSystem):
         )
 
     def _update(self, context: Context, discrete_state) -> None:
-        x = self._state.Eval(context)
         r = self._residual.Eval(context)
-        n = self._effort.size
         ratio = np.abs(r) / self._effort
+        memory = self._memory_value(context)
+        if memory[_MODE] == TASKS and memory[_BLEND] <= 0.0 and ratio.max() <= self._engage:
+            # The tasks run and nothing engages (masking joint-limit reactions below only lowers
+            # the ratio): `supervise` would return the state as it is.
+            discrete_state.set_value(self._memory, memory)
+            return
+        x = self._state.Eval(context)
+        n = self._effort.size
         if self._position_limits is not None:
             ratio[limit_reaction(x[:n], r, *self._position_limits, LIMIT_TOLERANCE)] = 0.0
         memory = supervise(
-            self._memory_value(context),
+            memory,
             x[:n],
             ratio,
             r,
@@ -542,8 +553,13 @@ class SingularityMonitor(LeafSystem):
 
     def _update(self, context: Context, state) -> None:
         memory = context.get_discrete_state(self._memory).get_value()
+        sigma = self._sigma(context)
+        if sigma.min() >= self._threshold and not memory[::3].any():
+            # No event open and none starting: `track_singular` would return `memory` as it is.
+            state.get_mutable_discrete_state(self._memory).set_value(memory)
+            return
         t = context.get_time()
-        after = track_singular(memory, self._sigma(context), t, self._threshold)
+        after = track_singular(memory, sigma, t, self._threshold)
         closed = context.get_abstract_state(self._closed).get_value()
         ended = closed_events(memory, after, t)
         state.get_mutable_discrete_state(self._memory).set_value(after)

@@ -1,0 +1,154 @@
+"""The per-tick fast paths (issue 9) give exactly what the general rules give.
+
+Far from the joint limits, with the tasks running and nothing engaging, with no singular level,
+between pushes and at a push's full strength, the systems skip work; each test compares the
+fast path with the general function it skips, bit for bit, on seeded random inputs that fall
+on both sides of each threshold.
+"""
+
+import numpy as np
+import pytest
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import MultibodyPlant
+
+from drake_prioctl.models import PAPER_Q, add_robot
+from drake_prioctl.systems.controller import ArmDynamics
+from drake_prioctl.systems.joint_limits import (
+    JointLimitGuard,
+    activation,
+    in_margins,
+    limit_torque_of,
+)
+from drake_prioctl.systems.pushes import Push, PushSource
+from drake_prioctl.systems.safety import SafetySupervisor, TorqueLimiter, supervise
+
+EFFORT = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])
+LOWER, UPPER = -np.full(7, 2.0), np.full(7, 2.0)
+
+
+def test_outside_the_margins_activation_is_exactly_zero_and_the_guard_agrees():
+    """Wherever `in_margins` is False, `activation` is exactly zero; the guard's torque (which
+    skips the computation there) equals `limit_torque_of` bit for bit, in and out of the
+    margins."""
+    rng = np.random.default_rng(0)
+    margin = 0.3
+    guard = JointLimitGuard(lower=LOWER, upper=UPPER, margin=margin, peak=20.0)
+    M = np.diag(np.linspace(1.0, 2.0, 7))
+    seen = set()
+    for _ in range(400):
+        q = rng.uniform(-2.0, 2.0, 7) * rng.choice([0.5, 1.0])
+        q[rng.integers(7)] = rng.choice([LOWER[0] + margin, UPPER[0] - margin, 0.0])  # edges
+        v = rng.standard_normal(7)
+        inside = in_margins(q, LOWER, UPPER, margin)
+        seen.add(inside)
+        if not inside:
+            push, active = activation(q, LOWER, UPPER, margin)
+            assert not push.any() and not active.any()
+        damping = 2.0 * np.sqrt(guard._stiffness * np.diag(M))
+        expected = limit_torque_of(q, v, LOWER, UPPER, margin, guard._peak, damping)
+        dyn = ArmDynamics(q=q, v=v, M=M, Cv=np.zeros(7), tau_g=np.zeros(7))
+        np.testing.assert_array_equal(guard.torque(dyn), expected)
+    assert seen == {True, False}
+
+
+def test_limiter_box_with_every_joint_rate_limited_is_the_general_box():
+    """With a rate limit on every joint the box skips np.where; the bounds are the same."""
+    dut = TorqueLimiter(num_velocities=7, num_terms=1, effort=EFFORT, rate=1e3, time_step=1e-3)
+    mixed = TorqueLimiter(
+        num_velocities=7, num_terms=1, effort=EFFORT, rate=[1e3] * 6 + [0.0], time_step=1e-3
+    )
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        previous = np.r_[rng.uniform(-200, 200, 7), 1.0]
+        lo, hi = dut.box(previous)
+        np.testing.assert_array_equal(lo, np.maximum(-EFFORT, previous[:7] - 1.0))
+        np.testing.assert_array_equal(hi, np.minimum(EFFORT, previous[:7] + 1.0))
+        lo, hi = mixed.box(previous)  # the general path: joint 7 has no rate limit
+        assert lo[6] == -EFFORT[6] and hi[6] == EFFORT[6]
+
+
+def test_supervisor_update_equals_supervise_on_both_sides_of_engage():
+    """The supervisor's update, which skips `supervise` while the tasks run and no joint passes
+    `engage`, leaves the same state as `supervise` for residuals below and above it."""
+    args = dict(engage=0.25, release=0.1, dwell=0.5, blend=0.002)
+    dut = SafetySupervisor(
+        num_velocities=7,
+        effort=EFFORT,
+        stiffness=np.full(7, 100.0),
+        damping=10.0,
+        time_step=1e-3,
+        position_limits=(LOWER, UPPER),
+        **args,
+    )
+    rng = np.random.default_rng(2)
+    ctx = dut.CreateDefaultContext()
+    for level in (0.1, 0.24, 0.25, 0.26, 0.5):
+        q = rng.uniform(-1.0, 1.0, 7)
+        r = EFFORT * level * rng.choice([-1.0, 1.0], 7) * rng.uniform(0.9, 1.0, 7)
+        dut.GetInputPort("state_estimated").FixValue(ctx, np.r_[q, np.zeros(7)])
+        dut.GetInputPort("external_generalized_force_estimated").FixValue(ctx, r)
+        memory = ctx.get_discrete_state_vector().value().copy()
+        got = dut.EvalUniquePeriodicDiscreteUpdate(ctx).value()
+        expected = supervise(memory, q, np.abs(r) / EFFORT, r, 0.0, 1e-3, **args)
+        np.testing.assert_array_equal(got, expected)
+
+
+def _plant():
+    plant = MultibodyPlant(1e-3)
+    add_robot(plant, "lwr4plus")
+    plant.Finalize()
+    return plant
+
+
+@pytest.mark.parametrize("t", [0.5, 1.05, 1.5, 1.95, 2.5])
+def test_push_source_prebuilt_forces_equal_freshly_built_ones(t):
+    """Between pushes, on a ramp and at full strength, `spatial_forces` holds the forces
+    s · F of the active pushes (the full-strength ones prebuilt at construction) and
+    `external_generalized_force` is Σ Jᵀ s F (zero between pushes)."""
+    plant = _plant()
+    pushes = [
+        Push("lwr_4_link", (0.0, 0.0, 0.1), (0.0, 10.0, 5.0), 1.0, 2.0, 0.2),
+        Push("lwr_6_link", (0.0, 0.05, 0.0), (3.0, 0.0, -4.0), 1.2, 1.8, 0.1),
+    ]
+    source = PushSource(plant=plant, pushes=pushes)
+    ctx = source.CreateDefaultContext()
+    source.GetInputPort("state").FixValue(ctx, np.r_[PAPER_Q, np.zeros(7)])
+    ctx.SetTime(t)
+    forces = source.GetOutputPort("spatial_forces").Eval(ctx)
+    active = [(p, p.scale(t)) for p in pushes if p.scale(t) > 0.0]
+    assert len(forces) == len(active)
+    for f, (p, s) in zip(forces, active, strict=True):
+        assert f.body_index == plant.GetBodyByName(p.body).index()
+        np.testing.assert_array_equal(f.p_BoBq_B, p.point)
+        expected = SpatialForce(tau=np.zeros(3), f=s * np.asarray(p.force))
+        np.testing.assert_array_equal(f.F_Bq_W.get_coeffs(), expected.get_coeffs())
+    tau = source.GetOutputPort("external_generalized_force").Eval(ctx)
+    if not active:
+        assert not tau.any()
+    else:
+        assert np.abs(tau).max() > 0.1
+
+
+def test_singularity_monitor_update_equals_track_singular():
+    """The monitor's update, which skips `track_singular` while no level is or was below the
+    threshold, leaves the same discrete state as `track_singular` through a sequence that
+    opens and closes an event."""
+    from types import SimpleNamespace
+
+    from pydrake.common.value import AbstractValue
+
+    from drake_prioctl.systems.safety import SingularityMonitor, track_singular
+
+    dut = SingularityMonitor(num_levels=2, threshold=0.05, time_step=1e-3)
+    ctx = dut.CreateDefaultContext()
+    for t, sigmas in enumerate([(0.5, 0.3), (0.5, 0.04), (0.5, 0.02), (0.6, 0.3), (0.5, 0.3)]):
+        levels = [SimpleNamespace(sigma=s) for s in sigmas]
+        snapshot = SimpleNamespace(hierarchy=SimpleNamespace(levels=levels))
+        dut.GetInputPort("hierarchy").FixValue(ctx, AbstractValue.Make(snapshot))
+        ctx.SetTime(t * 1e-3)
+        memory = ctx.get_discrete_state_vector().value().copy()
+        state = ctx.Clone().get_mutable_state()
+        dut.CalcForcedUnrestrictedUpdate(ctx, state)
+        got = state.get_discrete_state().get_vector().value()
+        np.testing.assert_array_equal(got, track_singular(memory, np.array(sigmas), t * 1e-3, 0.05))
+        ctx.SetDiscreteState(got)
