@@ -211,7 +211,10 @@ def tick_at_states(built: BuiltScenario, samples: int = 400, seed: int = 0) -> n
     a new state — the controller's share of a step, without the plant's.
 
     The context's initialization events run first, as in a simulation: without them the
-    observer would time its initialization instead of its step."""
+    observer would time its initialization instead of its step. Each tick is timed in CPU time
+    of this thread (`time.thread_time`, like the runs' `process_time`): on a shared machine a
+    wall-clock tick also counts the time the process waited for a core, which made the p99
+    a measure of the other processes."""
     ctx = initialized_context(built)
     plant_ctx = built.plant.GetMyMutableContextFromRoot(ctx)
     q0 = np.asarray(built.scenario.q_initial)
@@ -223,14 +226,14 @@ def tick_at_states(built: BuiltScenario, samples: int = 400, seed: int = 0) -> n
     for _ in range(samples):
         x = np.r_[q0 + 0.05 * rng.standard_normal(q0.size), 0.2 * rng.standard_normal(q0.size)]
         built.plant.SetPositionsAndVelocities(plant_ctx, x)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         port.Eval(port_ctx)
         for system, system_ctx, scratch in updates:
             if scratch is None:
                 system.EvalUniquePeriodicDiscreteUpdate(system_ctx)
             else:
                 system.CalcForcedUnrestrictedUpdate(system_ctx, scratch.get_mutable_state())
-        times.append(time.perf_counter() - t0)
+        times.append(time.thread_time() - t0)
     return np.asarray(times[10:]) * 1e6
 
 

@@ -15,6 +15,7 @@ the controller at tick k reuses them from the cache.
 """
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -220,6 +221,26 @@ class HierarchySnapshot:
     bias: tuple[np.ndarray, ...]
     xdot_bar: tuple[np.ndarray, ...]
 
+    @functools.cached_property
+    def any_singular(self) -> bool:
+        """Whether the singularity handling acts on some task level this tick (computed once
+        per snapshot, for every reader)."""
+        return any(level.singular_damping is not None for level in self.hierarchy.levels[:-1])
+
+    @functools.cached_property
+    def _headrooms(self) -> dict:
+        return {}
+
+    def headroom(self, effort: np.ndarray, share: float) -> np.ndarray:
+        """`safety.headroom`(effort, share, C q̇ − τ_g) at this tick, computed once per snapshot
+        for each (effort, share): the levels and the null space share it."""
+        key = (effort.tobytes(), share)
+        bound = self._headrooms.get(key)
+        if bound is None:
+            dyn = self.dynamics
+            bound = self._headrooms[key] = headroom(effort, share, dyn.Cv - dyn.tau_g)
+        return bound
+
 
 def _stack_levels(levels) -> list[list]:
     levels = [list(level) for level in levels]
@@ -413,11 +434,6 @@ def saturated_command(
     return bounded(kd * (v_d - xdot), max_acceleration)
 
 
-def _any_singular(snapshot) -> bool:
-    """Whether the singularity handling acts on some task level this tick."""
-    return any(level.singular_damping is not None for level in snapshot.hierarchy.levels[:-1])
-
-
 class TaskLevelController(LeafSystem):
     """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r + f_f,i] (eqs 19, 23–25).
 
@@ -602,12 +618,11 @@ class TaskLevelController(LeafSystem):
         if level.singular_damping is not None and self._singular_damping > 0.0:
             f -= self._singular_damping * (level.singular_damping @ snapshot.xdot_bar[self._level])
         tau = level.Jbar.T @ f
-        if self._level > 0 and _any_singular(snapshot):
+        if self._level > 0 and snapshot.any_singular:
             tau = protect_levels(snapshot.hierarchy, tau, self._level)  # strict priority
         if self._torque_limit is None:
             return tau
-        dyn = snapshot.dynamics
-        return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
+        return within(tau, snapshot.headroom(self._torque_limit, self._torque_share))
 
     def _force(self, context: Context):
         if self._force_input is None:
@@ -734,7 +749,7 @@ class NullSpaceImpedance(LeafSystem):
             spring = spring + limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
         f = Z @ (spring - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
-        if _any_singular(snapshot):
+        if snapshot.any_singular:
             # Directions a singular level gave up are in no level (`uncovered`): the same
             # joint impedance holds them, instead of leaving them free.
             tau = tau + uncovered(snapshot.hierarchy, spring - self.damping * dyn.v)
@@ -742,7 +757,7 @@ class NullSpaceImpedance(LeafSystem):
             tau = protect_levels(snapshot.hierarchy, tau, len(snapshot.hierarchy.levels) - 1)
         if self._torque_limit is None:
             return tau
-        return within(tau, headroom(self._torque_limit, self._torque_share, dyn.Cv - dyn.tau_g))
+        return within(tau, snapshot.headroom(self._torque_limit, self._torque_share))
 
     def _calc_torque(self, context: Context, output) -> None:
         output.SetFromVector(self.torque(self._hierarchy_input.Eval(context)))
