@@ -466,7 +466,8 @@ class StackKinematics:
         keys = list(groups)
         # Per level: J_i as pieces (group, rows of its block), consecutive tasks of one group
         # merged, rows a slice where contiguous (None: the whole block, no copy); and per task
-        # its rows in J_i, its frame's pose slot, its group and the part of its bias (or None).
+        # its rows in J_i (None: all), its frame's pose slot, its group, the part of its bias (or
+        # None) and whether its point is off the frame's origin.
         self._pieces, self._tasks = [], []
         for i, (level, row) in enumerate(zip(self.levels, placed, strict=True)):
             pieces, tasks, a = [], [], 0
@@ -479,7 +480,9 @@ class StackKinematics:
                 else:
                     pieces.append((group, rows))
                 part_bias = part if i < bias_levels else None
-                tasks.append((task, slice(a, a + task.dim), frames[key[0]], group, part_bias))
+                off_origin = part == "translational" and bool(np.any(task.point != 0.0))
+                own_rows = slice(a, a + task.dim) if len(level) > 1 else None  # None: all of J_i
+                tasks.append((task, own_rows, frames[key[0]], group, part_bias, off_origin))
                 a += task.dim
             self._pieces.append(tuple((g, self._rows(g, r)) for g, r in pieces))
             self._tasks.append(tasks)
@@ -507,8 +510,13 @@ class StackKinematics:
         blocks = [self._group_jacobian(plant, context, g) for g in self._groups]
         out = []
         for pieces in self._pieces:
-            parts = [blocks[g] if rows is None else blocks[g][rows] for g, rows in pieces]
-            out.append(parts[0] if len(parts) == 1 else np.concatenate(parts))
+            if len(pieces) == 1:  # the usual case: J_i is (rows of) one block
+                g, rows = pieces[0]
+                out.append(blocks[g] if rows is None else blocks[g][rows])
+            else:
+                out.append(
+                    np.concatenate([blocks[g] if r is None else blocks[g][r] for g, r in pieces])
+                )
         return out
 
     def _group_bias(self, plant: MultibodyPlant, context: Context, group) -> dict:
@@ -534,12 +542,12 @@ class StackKinematics:
         out = []
         for J, tasks in zip(jacobians, self._tasks, strict=True):
             level = []
-            for task, rows, pose, group, part in tasks:
+            for task, rows, pose, group, part, off_origin in tasks:
                 R_WF, p_WF = poses[pose]
-                p_WP = p_WF if task.kind == "orientation" else R_WF @ task.point + p_WF
+                p_WP = R_WF @ task.point + p_WF if off_origin else p_WF  # P at the origin: p_WF
                 bias = biases[group][part] if part is not None else None
                 if part == "translational":
                     bias = bias[task.rows]
-                level.append(TaskKinematics(p_WP, R_WF, J[rows], bias))
+                level.append(TaskKinematics(p_WP, R_WF, J if rows is None else J[rows], bias))
             out.append(tuple(level))
         return jacobians, tuple(out)
