@@ -505,9 +505,18 @@ class StackKinematics:
             return plant.CalcJacobianAngularVelocity(context, kV, frame, w, w)
         return plant.CalcJacobianTranslationalVelocity(context, kV, frame, point, w, w)
 
+    def blocks(self, plant: MultibodyPlant, context: Context) -> list[np.ndarray]:
+        """The Jacobian of each frame and point the tasks use, (3 or 6, nv) each: one query
+        each. `levels_of` takes the levels' J_i from them (or their J̇_i from their
+        derivatives: a difference of blocks, then rows, is the same as rows, then difference)."""
+        return [self._group_jacobian(plant, context, g) for g in self._groups]
+
     def jacobians(self, plant: MultibodyPlant, context: Context) -> list[np.ndarray]:
         """J_i of each level, (n_i, nv) each: one Jacobian query per frame and point."""
-        blocks = [self._group_jacobian(plant, context, g) for g in self._groups]
+        return self.levels_of(self.blocks(plant, context))
+
+    def levels_of(self, blocks: list[np.ndarray]) -> list[np.ndarray]:
+        """Each level's rows of `blocks` (as `blocks` gives them), (n_i, nv) each."""
         out = []
         for pieces in self._pieces:
             if len(pieces) == 1:  # the usual case: J_i is (rows of) one block

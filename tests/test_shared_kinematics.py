@@ -127,3 +127,13 @@ def test_hierarchy_same_from_shared_or_own_queries(case):
     pairs += zip(shared.xdot_bar, own.xdot_bar, strict=True)
     for A, B in pairs:
         np.testing.assert_allclose(A, B, rtol=0, atol=1e-12 * max(np.abs(B).max(), 1.0))
+
+
+def test_shared_derivatives_at_rest_are_zero_with_the_levels_shapes():
+    """At rest Ṁ and every J̇_i are exactly zero, with the shapes of M and of each J_i."""
+    _, plant, _, hierarchy, x = _setup("case2")
+    x[7:] = 0.0
+    dyn = ArmDynamicsSystem(plant=plant, stack=hierarchy.stack).compute(x)
+    assert not dyn.M_dot.any() and dyn.M_dot.shape == dyn.M.shape
+    for J, J_dot in zip(dyn.task_jacobians, dyn.task_jacobian_dots, strict=True):
+        assert J_dot.shape == J.shape and not J_dot.any()

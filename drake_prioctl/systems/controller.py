@@ -113,8 +113,8 @@ def compute_arm_dynamics(
     M_dot = jacobian_dots = None
     if with_M_dot or derive_J:
 
-        def evaluate(c):
-            return [plant.CalcMassMatrix(c), *(stack.jacobians(plant, c) if derive_J else ())]
+        def evaluate(c):  # M and the stack's Jacobian blocks (fewer arrays than its levels)
+            return [plant.CalcMassMatrix(c), *(stack.blocks(plant, c) if derive_J else ())]
 
         dots = derivative_along_velocity(
             plant,
@@ -122,13 +122,14 @@ def compute_arm_dynamics(
             q,
             v,
             evaluate,
-            lambda: [
-                np.zeros_like(M),
-                *([np.zeros_like(J) for J in jacobians] if derive_J else ()),
-            ],
+            lambda: None,  # at rest: every derivative is zero
         )
-        M_dot = dots[0] if with_M_dot else None
-        jacobian_dots = dots[1:] if derive_J else None
+        if dots is None:
+            M_dot = np.zeros_like(M) if with_M_dot else None
+            jacobian_dots = [np.zeros_like(J) for J in jacobians] if derive_J else None
+        else:
+            M_dot = dots[0] if with_M_dot else None
+            jacobian_dots = stack.levels_of(dots[1:]) if derive_J else None
     return ArmDynamics(
         q=q,
         v=v,
