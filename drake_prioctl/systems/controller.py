@@ -258,6 +258,12 @@ class TaskHierarchy(LeafSystem):
     Jacobians along q̇ (two extra configurations); `prioritize` differentiates eqs 6–11 exactly
     from them. The null-space level needs no bias (eq 26 as read in docs/paper_readings.md).
 
+    The task kinematics (J_i, poses, J̇_1 q̇) and the J̇_i come from `stack` (a StackKinematics:
+    one query per frame and point). In the builder's wiring the ArmDynamicsSystem computes them
+    with M and Ṁ on its contexts (`ArmDynamicsSystem(stack=hierarchy.stack)`) and hands them
+    over in `arm_dynamics`; fed an ArmDynamics without them, this system queries its own
+    contexts — the same values, so it works alone with FixValue.
+
     The Ott column split of each Z_i is chosen once, at construction, from `q_reference`, and kept
     fixed so that Z_i is continuous along the trajectory; `prioritize` re-chooses it for a tick
     only when that split's A1 becomes ill-conditioned (see its docstring). The three plant contexts
