@@ -405,11 +405,11 @@ class SafetySupervisor(LeafSystem):
 
     def _calc_torque(self, context: Context, output: BasicVector) -> None:
         m = self._memory_value(context)
-        x = self._state.Eval(context)
         n = self._effort.size
-        if m[_BLEND] <= 0.0:
+        if m[_BLEND] <= 0.0:  # the tasks run: no torque, and no need to read the state
             output.SetFromVector(np.zeros(n))
             return
+        x = self._state.Eval(context)
         q, v = x[:n], x[n:]
         error = m[_HOLD:] - q
         if m[_MODE] > 1.5:  # APPROACH: a saturated spring, so the arm does not swing past q_d
