@@ -516,16 +516,16 @@ class StackKinematics:
         return self.levels_of(self.blocks(plant, context))
 
     def levels_of(self, blocks: list[np.ndarray]) -> list[np.ndarray]:
-        """Each level's rows of `blocks` (as `blocks` gives them), (n_i, nv) each."""
+        """Each level's rows of `blocks` (as `blocks` gives them), (n_i, nv) each, C-ordered
+        like a stack of the tasks' own Jacobians (Drake returns column-major arrays)."""
         out = []
         for pieces in self._pieces:
             if len(pieces) == 1:  # the usual case: J_i is (rows of) one block
                 g, rows = pieces[0]
-                out.append(blocks[g] if rows is None else blocks[g][rows])
+                out.append(np.ascontiguousarray(blocks[g] if rows is None else blocks[g][rows]))
             else:
-                out.append(
-                    np.concatenate([blocks[g] if r is None else blocks[g][r] for g, r in pieces])
-                )
+                parts = [blocks[g] if r is None else blocks[g][r] for g, r in pieces]
+                out.append(np.ascontiguousarray(np.concatenate(parts)))  # F-ordered if all are
         return out
 
     def _group_bias(self, plant: MultibodyPlant, context: Context, group) -> dict:

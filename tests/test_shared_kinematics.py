@@ -31,14 +31,16 @@ def _setup(case: str):
 def test_stack_kinematics_equal_each_tasks_own(case):
     """Per task, the shared queries give the task's own position, rotation, Jacobian rows and
     (on level 1) bias J̇ q̇ to 1e-12; below level 1 the bias is skipped (None); each level's J_i
-    is its tasks' Jacobians stacked; tasks on one frame and point share one query (Case I:
-    tip force and tip position; Case II: the flange's attitude and height)."""
+    is its tasks' Jacobians stacked (C-ordered, as np.vstack gave it); tasks on one frame and
+    point share one query (Case I: tip force and tip position; Case II: the flange's attitude
+    and height)."""
     _, plant, levels, _, x = _setup(case)
     stack = StackKinematics(plant=plant, levels=levels)
     ctx = plant.CreateDefaultContext()
     plant.SetPositionsAndVelocities(ctx, x)
     jacobians, kinematics = stack.kinematics(plant, ctx)
     for i, (level, J, kins) in enumerate(zip(levels, jacobians, kinematics, strict=True)):
+        assert J.flags["C_CONTIGUOUS"]  # like the stacked tasks' Jacobians (Drake's are F-ordered)
         np.testing.assert_allclose(
             J, np.vstack([t.jacobian(plant, ctx) for t in level]), rtol=0, atol=1e-12
         )
@@ -99,6 +101,7 @@ def test_shared_derivatives_are_exact_and_match_drakes_bias(case):
     np.testing.assert_allclose(dyn.M_dot, M_dot, rtol=0, atol=1e-8 * scale)
     assert len(dyn.task_jacobian_dots) == len(jacobian_dots)
     for got, exact in zip(dyn.task_jacobian_dots, jacobian_dots, strict=True):
+        assert got.flags["C_CONTIGUOUS"]
         np.testing.assert_allclose(got, exact, rtol=0, atol=1e-8 * np.abs(exact).max())
     drake_bias = np.concatenate([k.bias for k in dyn.task_kinematics[0]])
     np.testing.assert_allclose(
