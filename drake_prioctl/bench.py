@@ -13,6 +13,11 @@ the rest of the machine).
   controller's work for one step, without the plant's: the torque that drives the plant and every
   controller system's periodic update, timed at seeded states near q_initial, each from a cold
   cache.
+- The floor (`floor_diagram`): the C++ reference run again, plus as many trivial Python
+  LeafSystems as our diagram has (each reads the state and outputs a zero torque; those of ours
+  with a per-tick update get a trivial update too). Its ratio to the reference is what the
+  design — each concern a separate Python LeafSystem — costs before any of them does work: no
+  kernel can take `cpu_ratio_vs_idc` below it.
 - `levels_benchmark` times one tick at fresh states for 1..N one-dimensional position levels,
   to show how the cost grows per level.
 
@@ -26,7 +31,8 @@ import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Adder
 
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.builder import BuiltScenario, add_joint_friction, add_pushes, build_scenario
@@ -55,11 +61,9 @@ def _actuation_source(built: BuiltScenario):
     raise RuntimeError("the plant's actuation input is not connected")
 
 
-def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
-    """The scene and pushes of `scenario` under Drake's C++ InverseDynamicsController holding
-    `q_hold`: (diagram, plant). Its model is a contact-free plant of the robot and tool."""
-    s = resolved(scenario)
-    builder = DiagramBuilder()
+def _reference_scene(builder: DiagramBuilder, s: Scenario, q_hold: np.ndarray):
+    """The scene and pushes of the resolved `s` under Drake's C++ InverseDynamicsController
+    holding `q_hold`, its torque not yet connected: (plant, controller)."""
     # The same simulated robot as ours: its robot_errors and joint friction included.
     plant, _, _ = add_scene(
         builder,
@@ -81,11 +85,82 @@ def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
     )
     add_pushes(builder, plant, s)
     builder.Connect(plant.get_state_output_port(), idc.GetInputPort("state_estimated"))
+    return plant, idc
+
+
+def idc_diagram(scenario: Scenario, q_hold: np.ndarray):
+    """The scene and pushes of `scenario` under Drake's C++ InverseDynamicsController holding
+    `q_hold`: (diagram, plant). Its model is a contact-free plant of the robot and tool."""
+    builder = DiagramBuilder()
+    plant, idc = _reference_scene(builder, resolved(scenario), q_hold)
     builder.Connect(
         idc.GetOutputPort("generalized_force_commanded"), plant.get_actuation_input_port()
     )
-    diagram = builder.Build()
-    return diagram, plant
+    return builder.Build(), plant
+
+
+class _TrivialOutput(LeafSystem):
+    """A Python LeafSystem that reads the state and outputs a zero torque: what the framework
+    charges for one evaluated Python output port, with none of the controller's work."""
+
+    def __init__(self, nx: int, nv: int):
+        super().__init__()
+        self._state = self.DeclareVectorInputPort("state", nx)
+        self._zero = np.zeros(nv)
+        self.DeclareVectorOutputPort("generalized_force", nv, self._calc)
+
+    def _calc(self, context, output) -> None:
+        self._state.Eval(context)
+        output.SetFromVector(self._zero)
+
+
+class _TrivialUpdate(LeafSystem):
+    """A Python LeafSystem whose periodic update stores the state: what the framework charges
+    for one Python periodic discrete update."""
+
+    def __init__(self, nx: int, period: float):
+        super().__init__()
+        self._state = self.DeclareVectorInputPort("state", nx)
+        self._x = self.DeclareDiscreteState(nx)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def _update(self, context, discrete_state) -> None:
+        discrete_state.set_value(self._x, self._state.Eval(context))
+
+
+def python_systems(built: BuiltScenario) -> tuple[int, int]:
+    """(Python systems, those of them with a per-tick update) in our diagram, the push source
+    excepted (the reference diagram has it too)."""
+    systems = updates = 0
+    for system in built.diagram.GetSystems():
+        if system.get_name() == "pushes" or not type(system).__module__.startswith("drake_prioctl"):
+            continue
+        systems += 1
+        updates += system.GetUniquePeriodicDiscreteUpdateAttribute() is not None or isinstance(
+            system, SingularityMonitor
+        )
+    return systems, updates
+
+
+def floor_diagram(scenario: Scenario, q_hold: np.ndarray, systems: int, updates: int):
+    """The C++ reference diagram plus `systems` trivial Python systems whose zero torques join
+    its command, and `updates` trivial periodic updates: the CPU that a design of that many
+    Python LeafSystems pays before doing any work. (diagram, plant)."""
+    s = resolved(scenario)
+    builder = DiagramBuilder()
+    plant, idc = _reference_scene(builder, s, q_hold)
+    nx, nv = plant.num_positions() + plant.num_velocities(), plant.num_velocities()
+    total = builder.AddNamedSystem("torque_sum", Adder(systems + 1, nv))
+    builder.Connect(idc.GetOutputPort("generalized_force_commanded"), total.get_input_port(0))
+    for i in range(systems):
+        trivial = builder.AddNamedSystem(f"trivial_output_{i}", _TrivialOutput(nx, nv))
+        builder.Connect(plant.get_state_output_port(), trivial.get_input_port())
+        builder.Connect(trivial.get_output_port(), total.get_input_port(i + 1))
+    for i in range(updates):
+        trivial = builder.AddNamedSystem(f"trivial_update_{i}", _TrivialUpdate(nx, s.time_step))
+        builder.Connect(plant.get_state_output_port(), trivial.get_input_port())
+    builder.Connect(total.get_output_port(), plant.get_actuation_input_port())
+    return builder.Build(), plant
 
 
 def _timed_run(diagram, plant, q0, duration: float) -> float:
@@ -109,6 +184,8 @@ class CaseBench:
     cpu_s: float
     idc_cpu_s: float
     cpu_ratio_vs_idc: float
+    python_systems: int
+    floor_ratio_vs_idc: float
     tick_us_median: float
     tick_us_p99: float
     real_time_factor: float
@@ -125,12 +202,15 @@ def bench_case(name: str, *, duration: float | None = None, repeats: int = 2) ->
     if s.environment:  # hold where our run presses, so that both carry the same contact
         _, log = simulate(s, figures=False, replay=False)
         q_hold = log["q"][-1]
-    ours, idc = [], []
+    ours, idc, floor = [], [], []
+    counts = python_systems(build_scenario(s))
     for _ in range(max(1, int(repeats))):
         built = build_scenario(s)
         ours.append(_timed_run(built.diagram, built.plant, q0, s.duration))
         diagram, plant = idc_diagram(s, q_hold)
         idc.append(_timed_run(diagram, plant, q0, s.duration))
+        diagram, plant = floor_diagram(s, q_hold, *counts)
+        floor.append(_timed_run(diagram, plant, q0, s.duration))
     # The tick is timed on the plant's true state: with sampled sensing the controller would
     # read a held measurement that a new plant state does not invalidate.
     ideal = copy.deepcopy(s)
@@ -143,6 +223,8 @@ def bench_case(name: str, *, duration: float | None = None, repeats: int = 2) ->
         cpu_s=round(cpu, 3),
         idc_cpu_s=round(cpu_idc, 3),
         cpu_ratio_vs_idc=round(cpu / cpu_idc, 2),
+        python_systems=counts[0],
+        floor_ratio_vs_idc=round(min(floor) / cpu_idc, 2),
         tick_us_median=round(float(np.median(ticks)), 1),
         tick_us_p99=round(float(np.percentile(ticks, 99)), 1),
         real_time_factor=round(s.duration / cpu, 3),
@@ -262,7 +344,8 @@ def format_case(b: CaseBench) -> str:
     return (
         f"{b.scenario}: cpu_ratio_vs_idc {b.cpu_ratio_vs_idc:.2f} ({b.cpu_s:.2f} s vs "
         f"{b.idc_cpu_s:.2f} s CPU for {b.duration_s:g} s), tick median {b.tick_us_median:.0f} us, "
-        f"p99 {b.tick_us_p99:.0f} us, real-time factor {b.real_time_factor:.2f}"
+        f"p99 {b.tick_us_p99:.0f} us, real-time factor {b.real_time_factor:.2f}; "
+        f"{b.python_systems} Python systems alone: ratio {b.floor_ratio_vs_idc:.2f}"
     )
 
 
