@@ -175,6 +175,79 @@ def test_dispatch_returns_the_reference_where_the_kernel_does_not_apply():
     assert_same_hierarchy(got, reference.prioritize(M, [A], **kw), tol=0.0)
 
 
+def assert_identical_hierarchy(got, want):
+    """Every array, σ, Z_i, the splits and M⁻¹ equal bit for bit."""
+    assert got.columns == want.columns and got.method == want.method
+    assert np.array_equal(got.M_inv, want.M_inv)
+    for a, b in zip(got.Z, want.Z, strict=True):
+        assert np.array_equal(a, b)
+    for a, b in zip(got.levels, want.levels, strict=True):
+        assert a.sigma == b.sigma
+        for f in FIELDS:
+            x, y = getattr(a, f), getattr(b, f)
+            assert (x is None) == (y is None) and (x is None or np.array_equal(x, y))
+
+
+@needs_jit
+def test_fixed_stack_is_prioritize_bit_for_bit_and_falls_back_with_it(monkeypatch):
+    """`FixedStack` (TaskHierarchy's per-tick call) returns exactly `prioritize`'s Hierarchy on
+    the kernel's path (1 to 4 levels, with and without derivatives, with the singularity
+    handling's blocks), and hands the call to `prioritize` — the reference — when the kernel
+    gives the tick back, when the call does not fit its set-up, and for a set-up the kernel
+    does not cover (svd)."""
+    rng = np.random.default_rng(11)
+    for n_levels in (1, 2, 3, 4):
+        Js, Jds = random_stack(rng, n_levels)
+        M, Md = random_spd(rng), random_spd(rng) - random_spd(rng)
+        dims = [J.shape[0] for J in Js]
+        columns = tuple(tuple(range(sum(dims[: i + 1]))) for i in range(n_levels))
+        for with_dots in (False, True):
+            dots = dict(M_dot=Md, jacobian_dots=Jds) if with_dots else {}
+            kw = dict(columns=columns, nullspace_dot=False, sigma_start=1e-3, sigma_end=5e-4)
+            kw["blocks"] = tuple((d,) for d in dims)
+            fixed = hierarchy_kernel.FixedStack(n=7, dims=dims, with_dots=with_dots, **kw)
+            want = hierarchy_kernel.prioritize(M, Js, check=False, **dots, **kw)
+            got = fixed(M, Js, dots.get("M_dot"), dots.get("jacobian_dots"))
+            assert_identical_hierarchy(got, want)
+    # The kernel hands the tick back, a call with the wrong sizes, an svd set-up: `prioritize`.
+    calls = []
+    monkeypatch.setattr(
+        hierarchy_kernel,
+        "prioritize",
+        lambda *a, **k: calls.append(k) or reference.prioritize(*a, **k),
+    )
+    fixed = hierarchy_kernel.FixedStack(n=7, dims=dims, with_dots=True, **kw)
+    with monkeypatch.context() as m:
+        m.setattr(hierarchy_kernel, "_kernel", lambda *a: (hierarchy_kernel.SINGULAR_INVERSE, None))
+        assert_identical_hierarchy(
+            fixed(M, Js, Md, Jds),
+            reference.prioritize(M, Js, M_dot=Md, jacobian_dots=Jds, check=False, **kw),
+        )
+    assert calls and calls[-1]["check"] is False and calls[-1]["columns"] == columns
+    fixed(M, Js, None, None)  # without the derivatives it was made for
+    assert len(calls) == 2
+    svd = hierarchy_kernel.FixedStack(n=7, dims=dims, with_dots=False, method="svd")
+    assert_identical_hierarchy(svd(M, Js), reference.prioritize(M, Js, method="svd", check=False))
+    assert len(calls) == 3
+
+
+def test_levels_built_fast_equal_the_dataclass():
+    """`hierarchy_kernel._level` gives the same `Level` as its constructor: every field of the
+    dataclass (a field added to Level and not to `_level` fails here)."""
+    import dataclasses
+
+    from drake_prioctl.hierarchy import Level
+
+    arrays = [np.full((2, 3), float(k)) for k in range(5)]
+    fast, slow = hierarchy_kernel._level(*arrays, 0.25), Level(*arrays, 0.25)
+    assert type(fast) is Level
+    for f in dataclasses.fields(Level):
+        assert getattr(fast, f.name) is getattr(slow, f.name) or getattr(fast, f.name) == getattr(
+            slow, f.name
+        )
+    assert set(vars(fast)) == {f.name for f in dataclasses.fields(Level)}
+
+
 def test_numpy_path_when_the_jit_is_switched_off():
     """With DRAKE_PRIOCTL_JIT=0 numba is not even imported, and the dispatch gives the
     reference's result."""
@@ -303,14 +376,14 @@ def test_task_hierarchy_port_runs_the_kernel_and_matches_the_reference(case, mon
     )
     dynamics = ArmDynamicsSystem(plant=plant)
     statuses = []
-    run = hierarchy_kernel._run
+    kernel = hierarchy_kernel._kernel
 
-    def recording_run(*args):
-        out = run(*args)
+    def recording_kernel(*args):
+        out = kernel(*args)
         statuses.append(out[0])
         return out
 
-    monkeypatch.setattr(hierarchy_kernel, "_run", recording_run)
+    monkeypatch.setattr(hierarchy_kernel, "_kernel", recording_kernel)
     rng = np.random.default_rng(5)
     for _ in range(5):
         x = np.r_[np.asarray(PAPER_Q) + 0.1 * rng.standard_normal(7), rng.standard_normal(7)]
@@ -318,7 +391,10 @@ def test_task_hierarchy_port_runs_the_kernel_and_matches_the_reference(case, mon
         dynamics.GetInputPort("state_estimated").FixValue(dctx, x)
         dyn = dynamics.GetOutputPort("arm_dynamics").Eval(dctx)
         got = dut.compute(dyn)
-        with monkeypatch.context() as m:
+        with monkeypatch.context() as m:  # every tick handed back to the reference
+            m.setattr(
+                hierarchy_kernel, "_kernel", lambda *a: (hierarchy_kernel.SINGULAR_INVERSE, None)
+            )
             m.setattr(hierarchy_kernel, "prioritize", reference.prioritize)
             want = dut.compute(dyn)
         ctx = dut.CreateDefaultContext()

@@ -328,6 +328,17 @@ class TaskHierarchy(LeafSystem):
         reference = prioritize(M, jacobians, method=method, damping=self._damping, **self._sigma)
         self._columns = reference.columns
         hierarchy_kernel.warm_up()  # compile or load the compiled eqs 6–15 now, not in a tick
+        # Eqs 6–15 for this fixed set-up, compiled on its path, else the reference.
+        self._prioritize = hierarchy_kernel.FixedStack(
+            n=plant.num_velocities(),
+            dims=[J.shape[0] for J in jacobians],
+            columns=self._columns,
+            with_dots=self._need_derivatives,
+            method=method,
+            damping=self._damping,
+            nullspace_dot=False,
+            **self._sigma,
+        )
         #: Each task level's relative σ_min at `q_reference` (1.0 when not measured).
         self.reference_sigma = tuple(float(level.sigma) for level in reference.levels[:-1])
         self._dynamics_input = self.DeclareAbstractInputPort(
@@ -393,19 +404,12 @@ class TaskHierarchy(LeafSystem):
             raise ConfigError("arm_dynamics.M_dot", None, "Ṁ (ArmDynamicsSystem(with_M_dot=True))")
         jacobians, kinematics, jacobian_dots = self._kinematics(dynamics)
         M_dot = dynamics.M_dot if self._need_derivatives else None
-        hierarchy = hierarchy_kernel.prioritize(  # compiled on its path, else the reference
-            dynamics.M,
-            jacobians,
-            M_dot=M_dot,
-            jacobian_dots=jacobian_dots,
-            columns=self._columns,
-            method=self._method,
-            damping=self._damping,
-            nullspace_dot=False,
-            **self._sigma,
-            check=False,  # shapes fixed and validated at construction; inputs from the plant
-        )
-        bias = [np.concatenate([k.bias for k in kinematics[0]])]
+        # check=False: shapes fixed and validated at construction; inputs from the plant.
+        hierarchy = self._prioritize(dynamics.M, jacobians, M_dot, jacobian_dots)
+        first = kinematics[0]  # J̇_1 q̇ of the level's tasks (a copy, as a concatenation is)
+        bias = [
+            first[0].bias.copy() if len(first) == 1 else np.concatenate([k.bias for k in first])
+        ]
         for level in hierarchy.levels[1:-1]:
             bias.append(level.Jbar_dot @ v)
         xdot_bar = tuple(level.Jbar @ v for level in hierarchy.levels[:-1])
