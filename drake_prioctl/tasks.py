@@ -61,6 +61,14 @@ def _vector(field: str, value, k: int) -> np.ndarray:
     return arr
 
 
+def axis_selection(rows: np.ndarray):
+    """`rows` (world axes, increasing) as an index of the same entries: a slice when they are
+    contiguous — a view instead of a fancy-index copy, the same values — else `rows`."""
+    if rows.size and np.array_equal(rows, np.arange(rows[0], rows[0] + rows.size)):
+        return slice(int(rows[0]), int(rows[0]) + rows.size)
+    return rows
+
+
 def frame_names(plant: MultibodyPlant) -> list[str]:
     """Names of every frame of `plant` a task may refer to (body frames and named frames)."""
     names = set()
@@ -124,6 +132,7 @@ class PositionTask:
         self.point = _vector(f"{f}.point", point, 3)
         self.axes = axes
         self.rows = np.array([_AXES.index(a) for a in axes])
+        self._axes = axis_selection(self.rows)  # indexes like `rows`, cheaper
         self.target = _vector(f"{f}.target", target, 3)
         self.dim = len(axes)
         self.kp = _positive_gains(f"{f}.kp", kp, self.dim)
@@ -148,7 +157,7 @@ class PositionTask:
 
     def error(self, kin: TaskKinematics) -> np.ndarray:
         """x̃ = x_d − x on the controlled axes, [m], (k,)."""
-        return (self.target - kin.p_WP)[self.rows]
+        return (self.target - kin.p_WP)[self._axes]
 
     def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
         """ẍ_c of eq 24 without the observer term, (k,)."""
@@ -482,7 +491,8 @@ class StackKinematics:
                 part_bias = part if i < bias_levels else None
                 off_origin = part == "translational" and bool(np.any(task.point != 0.0))
                 own_rows = slice(a, a + task.dim) if len(level) > 1 else None  # None: all of J_i
-                tasks.append((task, own_rows, frames[key[0]], group, part_bias, off_origin))
+                axes = axis_selection(task.rows) if part == "translational" else None
+                tasks.append((task, own_rows, frames[key[0]], group, part_bias, off_origin, axes))
                 a += task.dim
             self._pieces.append(tuple((g, self._rows(g, r)) for g, r in pieces))
             self._tasks.append(tasks)
@@ -492,9 +502,7 @@ class StackKinematics:
         size = 3 * len(self._groups[group][2])
         if rows.size == size and np.array_equal(rows, np.arange(size)):
             return None
-        if np.array_equal(rows, np.arange(rows[0], rows[0] + rows.size)):
-            return slice(int(rows[0]), int(rows[0]) + rows.size)
-        return rows
+        return axis_selection(rows)
 
     def _group_jacobian(self, plant: MultibodyPlant, context: Context, group) -> np.ndarray:
         frame, point, parts, _ = group
@@ -551,12 +559,12 @@ class StackKinematics:
         out = []
         for J, tasks in zip(jacobians, self._tasks, strict=True):
             level = []
-            for task, rows, pose, group, part, off_origin in tasks:
+            for task, rows, pose, group, part, off_origin, axes in tasks:
                 R_WF, p_WF = poses[pose]
                 p_WP = R_WF @ task.point + p_WF if off_origin else p_WF  # P at the origin: p_WF
                 bias = biases[group][part] if part is not None else None
                 if part == "translational":
-                    bias = bias[task.rows]
+                    bias = bias[axes]
                 level.append(TaskKinematics(p_WP, R_WF, J if rows is None else J[rows], bias))
             out.append(tuple(level))
         return jacobians, tuple(out)

@@ -551,6 +551,16 @@ class TaskLevelController(LeafSystem):
         self.compensate = self._compensate
         self.tasks = self._tasks
         self._force_tasks = [i for i, t in enumerate(self._tasks) if t.kind == "force"]
+        # Per task, what its command needs, fixed at construction: (task, its rows of the level,
+        # None or (kp/kd, kd, v_max, a_max, slowed) of `saturated_command`).
+        self._plan = []
+        for task, rows in zip(self._tasks, self._slices, strict=True):
+            bounds = self._bounds.get(task.kind, (0.0, 0.0))
+            saturated = None
+            if task.kind != "force" and bounds != (0.0, 0.0):
+                saturated = (task.kp / task.kd, task.kd, *bounds, task.kind == "position")
+            self._plan.append((task, rows, saturated))
+        self._single = len(self._tasks) == 1
         self._hierarchy_input = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._residual_input = self.DeclareVectorInputPort(
             "external_generalized_force_estimated", num_velocities
@@ -603,33 +613,31 @@ class TaskLevelController(LeafSystem):
         `force` (3,) is the measured f_f and `integral` the stacked force integrals, both needed
         only when the level has force tasks.
         """
-        kinematics = snapshot.kinematics[self._level]
-        xdot_bar = [snapshot.xdot_bar[self._level][rows] for rows in self._slices]
-        integrals = self._integrals(integral)
+        level = self._level
+        kinematics = snapshot.kinematics[level]
+        xdot_bar = snapshot.xdot_bar[level]
+        integrals = self._integrals(integral) if self._force_tasks else None
         slow = 1.0
         if self._slow_sigma > 0.0:  # near a singularity joint speeds grow as 1/σ: slow down
-            sigma = snapshot.hierarchy.levels[self._level].sigma
+            sigma = snapshot.hierarchy.levels[level].sigma
             slow = min(1.0, max(sigma / self._slow_sigma, self._slowest))
         out = []
-        for i, (task, kin, xd) in enumerate(zip(self._tasks, kinematics, xdot_bar, strict=True)):
+        for i, ((task, rows, saturated), kin) in enumerate(
+            zip(self._plan, kinematics, strict=True)
+        ):
+            xd = xdot_bar if self._single else xdot_bar[rows]
             if task.kind == "force":
                 out.append(task.command(kin, xd, force, integrals[i]))
-            elif self._bounds[task.kind] != (0.0, 0.0):
-                v_max, a_max = self._bounds[task.kind]
-                out.append(
-                    saturated_command(
-                        task.kp,
-                        task.kd,
-                        task.error(kin),
-                        xd,
-                        v_max * slow if task.kind == "position" else v_max,
-                        a_max,
-                    )
-                )
+            elif saturated is not None:  # saturated_command, its kp/kd computed once
+                ratio, kd, v_max, a_max, slowed = saturated
+                v_d = ratio * task.error(kin)
+                if v_max > 0.0:
+                    v_d = bounded(v_d, v_max * slow if slowed else v_max)
+                out.append(bounded(kd * (v_d - xd), a_max))
             else:
                 out.append(task.command(kin, xd))
-        command = np.concatenate(out)
-        level = snapshot.hierarchy.levels[self._level]
+        command = out[0] if self._single else np.concatenate(out)
+        level = snapshot.hierarchy.levels[level]
         if self._level > 0 and level.singular_damping is not None:
             command = lost_rank_command(level, command)
         return command
