@@ -112,6 +112,21 @@ _dot = np.dot  # for small matrices np.dot is faster than the @ operator
 _ERRSTATE = dict(invalid="ignore", divide="ignore", over="ignore")
 
 
+def record(cls, /, **fields):
+    """``cls(**fields)`` for a frozen dataclass `cls` with no ``__post_init__``, every field
+    given, built without the generated ``__init__``.
+
+    That ``__init__`` sets each field through ``object.__setattr__``, about 0.1 µs a field, and
+    the controller builds several records per tick (`ArmDynamics`, each task's
+    `TaskKinematics`, each `Level`, the `HierarchySnapshot`). This makes the same object — same
+    class, same instance ``__dict__`` — in about half the time (tests/test_controller_fast_paths
+    checks each record kind against its constructor).
+    """
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Level:
     """One level of the hierarchy: a task level (i < l) or the null-space level (i = l).

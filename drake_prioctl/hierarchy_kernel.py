@@ -32,7 +32,7 @@ import numpy as np
 
 from drake_prioctl import hierarchy as reference
 from drake_prioctl import jit
-from drake_prioctl.hierarchy import Hierarchy, Level
+from drake_prioctl.hierarchy import Hierarchy, Level, record
 
 __all__ = ["FixedStack", "prioritize", "warm_up"]
 
@@ -467,11 +467,10 @@ def _view(buf, spec):
 
 
 def _level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma=1.0) -> Level:
-    """`Level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma)`, built without the frozen
-    dataclass's per-field `object.__setattr__` (Level has no `__post_init__`): the same object,
-    in half the time (0.4 µs against 0.9 µs), and a tick builds one per level."""
-    level = object.__new__(Level)
-    level.__dict__.update(
+    """`Level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma)` as a `record` (0.4 µs
+    against 0.9 µs; a tick builds one per level)."""
+    return record(
+        Level,
         Jbar=Jbar,
         Jbar_pinv=Jbar_pinv,
         Lambda=Lambda,
@@ -480,7 +479,6 @@ def _level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma=1.0) -> Level:
         sigma=sigma,
         singular_damping=None,
     )
-    return level
 
 
 @functools.lru_cache(maxsize=64)

@@ -17,7 +17,7 @@ from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceInde
 from pydrake.systems.framework import Context
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.hierarchy import singular_weights
+from drake_prioctl.hierarchy import record, singular_weights
 
 _AXES = "xyz"
 
@@ -565,6 +565,7 @@ class StackKinematics:
                 bias = biases[group][part] if part is not None else None
                 if part == "translational":
                     bias = bias[axes]
-                level.append(TaskKinematics(p_WP, R_WF, J if rows is None else J[rows], bias))
+                J_task = J if rows is None else J[rows]
+                level.append(record(TaskKinematics, p_WP=p_WP, R_WF=R_WF, J=J_task, bias=bias))
             out.append(tuple(level))
         return jacobians, tuple(out)

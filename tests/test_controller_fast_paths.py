@@ -1,5 +1,7 @@
 """The controller systems' per-tick shortcuts give exactly what the general functions give."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
@@ -76,3 +78,22 @@ def test_level_command_is_saturated_command_of_each_task_bit_for_bit(lwr, v_max)
                     want.append(saturated_command(task.kp, task.kd, e, xd, bound, limit))
             got = controller.command(snap)
             assert np.array_equal(got, np.concatenate(want))
+
+
+def test_records_built_per_tick_are_their_dataclass_with_every_field(lwr):
+    """The ArmDynamics, TaskKinematics, Levels and HierarchySnapshot a tick builds with
+    `hierarchy.record` (no generated __init__) are instances of their dataclass holding exactly
+    its fields, equal to what the constructor builds from the same values, and still frozen."""
+    position = PositionTask(plant=lwr, name="p", frame="lwr_7_link", target=[0.3, 0.1, 0.6])
+    wrist = PositionTask(plant=lwr, name="w", frame="lwr_4_link", axes="y", target=[0, 0.1, 0])
+    snap = next(_snapshots(lwr, [[position], [wrist]], count=1))
+    built = [snap, snap.dynamics, snap.kinematics[0][0], snap.kinematics[1][0]]
+    built += list(snap.hierarchy.levels)
+    for obj in built:
+        cls = type(obj)
+        names = {f.name for f in dataclasses.fields(cls)}
+        assert set(vars(obj)) == names, cls.__name__
+        twin = cls(**{name: getattr(obj, name) for name in names})
+        assert all(getattr(twin, name) is getattr(obj, name) for name in names)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            obj.__setattr__(next(iter(names)), None)

@@ -231,23 +231,6 @@ def test_fixed_stack_is_prioritize_bit_for_bit_and_falls_back_with_it(monkeypatc
     assert len(calls) == 3
 
 
-def test_levels_built_fast_equal_the_dataclass():
-    """`hierarchy_kernel._level` gives the same `Level` as its constructor: every field of the
-    dataclass (a field added to Level and not to `_level` fails here)."""
-    import dataclasses
-
-    from drake_prioctl.hierarchy import Level
-
-    arrays = [np.full((2, 3), float(k)) for k in range(5)]
-    fast, slow = hierarchy_kernel._level(*arrays, 0.25), Level(*arrays, 0.25)
-    assert type(fast) is Level
-    for f in dataclasses.fields(Level):
-        assert getattr(fast, f.name) is getattr(slow, f.name) or getattr(fast, f.name) == getattr(
-            slow, f.name
-        )
-    assert set(vars(fast)) == {f.name for f in dataclasses.fields(Level)}
-
-
 def test_numpy_path_when_the_jit_is_switched_off():
     """With DRAKE_PRIOCTL_JIT=0 numba is not even imported, and the dispatch gives the
     reference's result."""

@@ -25,7 +25,7 @@ from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl import hierarchy_kernel
 from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, uncovered
+from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, record, uncovered
 from drake_prioctl.systems.joint_limits import in_margins, limit_torque_of
 from drake_prioctl.systems.safety import headroom, within
 from drake_prioctl.tasks import StackKinematics, TaskKinematics
@@ -131,7 +131,8 @@ def compute_arm_dynamics(
         else:
             M_dot = dots[0] if with_M_dot else None
             jacobian_dots = stack.levels_of(dots[1:]) if derive_J else None
-    return ArmDynamics(
+    return record(  # ArmDynamics(...), built faster
+        ArmDynamics,
         q=q,
         v=v,
         M=M,
@@ -413,7 +414,14 @@ class TaskHierarchy(LeafSystem):
         for level in hierarchy.levels[1:-1]:
             bias.append(level.Jbar_dot @ v)
         xdot_bar = tuple(level.Jbar @ v for level in hierarchy.levels[:-1])
-        return HierarchySnapshot(dynamics, hierarchy, kinematics, tuple(bias), xdot_bar)
+        return record(  # HierarchySnapshot(...), built faster
+            HierarchySnapshot,
+            dynamics=dynamics,
+            hierarchy=hierarchy,
+            kinematics=kinematics,
+            bias=tuple(bias),
+            xdot_bar=xdot_bar,
+        )
 
     def _calc_snapshot(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.compute(self._dynamics_input.Eval(context)))
@@ -786,14 +794,16 @@ class NullSpaceImpedance(LeafSystem):
         null = snapshot.hierarchy.levels[-1]
         Z = null.Jbar_pinv.T  # J̄_l^# = Zᵀ
         spring = self.stiffness * q_tilde
-        held = -self.damping * dyn.v  # what holds the directions no level acts on (below)
+        repulsion = None
         if self._joint_limits is not None and in_margins(dyn.q, *self._joint_limits[:3]):
             repulsion = limit_torque_of(dyn.q, dyn.v, *self._joint_limits)
             spring = spring + repulsion
-            held = held + repulsion
         f = Z @ (spring - dyn.Cv) - self.damping * (null.Jbar @ dyn.v)
         tau = null.Jbar.T @ f
         if snapshot.any_singular:
+            held = -self.damping * dyn.v  # what holds the directions no level acts on (below)
+            if repulsion is not None:
+                held = held + repulsion
             # Directions a singular level gave up are in no level (`uncovered`): the joint
             # damping and the joint-limit potential hold them, instead of leaving them free.
             # Not the posture spring K q̃: toward a far q_d it pulls the arm out of the
