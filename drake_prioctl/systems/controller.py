@@ -81,12 +81,14 @@ def derivative_along_velocity(plant: MultibodyPlant, contexts, q, v, evaluate, a
         return at_rest()
     eps = STEP / speed
     plus, minus = contexts
-    plant.SetPositions(plus, q + eps * v)
-    plant.SetPositions(minus, q - eps * v)
+    step = eps * v
+    plant.SetPositions(plus, q + step)
+    plant.SetPositions(minus, q - step)
     a, b = evaluate(plus), evaluate(minus)
+    width = 2 * eps
     if isinstance(a, list):
-        return [(x - y) / (2 * eps) for x, y in zip(a, b, strict=True)]
-    return (a - b) / (2 * eps)
+        return [(x - y) / width for x, y in zip(a, b, strict=True)]
+    return (a - b) / width
 
 
 def compute_arm_dynamics(
@@ -413,7 +415,7 @@ class TaskHierarchy(LeafSystem):
         ]
         for level in hierarchy.levels[1:-1]:
             bias.append(level.Jbar_dot @ v)
-        xdot_bar = tuple(level.Jbar @ v for level in hierarchy.levels[:-1])
+        xdot_bar = tuple([level.Jbar @ v for level in hierarchy.levels[:-1]])
         return record(  # HierarchySnapshot(...), built faster
             HierarchySnapshot,
             dynamics=dynamics,
