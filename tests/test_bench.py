@@ -7,9 +7,11 @@ from drake_prioctl.bench import (
     LEVEL_ROWS,
     _actuation_source,
     bench_case,
+    floor_diagram,
     idc_diagram,
     initialized_context,
     levels_scenario,
+    python_systems,
     tick_at_states,
 )
 from drake_prioctl.builder import build_scenario
@@ -31,6 +33,31 @@ def test_idc_diagram_holds_its_configuration():
     assert np.abs(plant.GetPositions(ctx) - q_hold).max() < 1e-3
 
 
+def test_floor_has_our_python_systems_and_holds_like_the_reference():
+    """The floor diagram carries as many Python LeafSystems (and per-tick updates) as ours,
+    adds exactly zero torque to the C++ controller's, so it runs the same motion as the
+    reference: its extra CPU is the framework's alone."""
+    from pydrake.systems.analysis import Simulator
+
+    s = resolved(load_scenario("case3"))
+    systems, updates = python_systems(build_scenario(s))
+    assert systems >= 10 and 1 <= updates <= systems  # observer, levels, safety layer ...
+    q_hold = np.asarray(s.q_initial) + 0.01
+    runs = []
+    for diagram, plant in (floor_diagram(s, q_hold, systems, updates), idc_diagram(s, q_hold)):
+        names = [system.get_name() for system in diagram.GetSystems()]
+        runs.append((names, plant))
+        sim = Simulator(diagram)
+        ctx = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
+        plant.SetPositions(ctx, s.q_initial)
+        sim.AdvanceTo(0.2)
+        runs[-1] = (names, plant.GetPositions(ctx))
+    (floor_names, q_floor), (_, q_idc) = runs
+    assert sum(n.startswith("trivial_output_") for n in floor_names) == systems
+    assert sum(n.startswith("trivial_update_") for n in floor_names) == updates
+    np.testing.assert_array_equal(q_floor, q_idc)
+
+
 def test_actuation_source_is_the_torque_sum():
     """The tick is timed on the port that drives the plant's actuation: the torque limiter."""
     built = build_scenario(load_scenario("case3"))
@@ -44,6 +71,7 @@ def test_bench_case_reports_a_ratio():
     assert b.cpu_s > 0 and b.idc_cpu_s > 0
     assert b.cpu_ratio_vs_idc == pytest.approx(b.cpu_s / b.idc_cpu_s, rel=0.05)
     assert 0 < b.tick_us_median <= b.tick_us_p99
+    assert b.python_systems >= 10 and b.floor_ratio_vs_idc > 0
 
 
 @pytest.mark.parametrize("count", [1, len(LEVEL_ROWS)])
