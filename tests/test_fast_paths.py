@@ -20,7 +20,12 @@ from drake_prioctl.systems.joint_limits import (
     limit_torque_of,
 )
 from drake_prioctl.systems.pushes import Push, PushSource
-from drake_prioctl.systems.safety import SafetySupervisor, TorqueLimiter, supervise
+from drake_prioctl.systems.safety import (
+    SafetySupervisor,
+    TorqueLimiter,
+    limit_torque,
+    supervise,
+)
 
 EFFORT = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])
 LOWER, UPPER = -np.full(7, 2.0), np.full(7, 2.0)
@@ -152,3 +157,57 @@ def test_singularity_monitor_update_equals_track_singular():
         got = state.get_discrete_state().get_vector().value()
         np.testing.assert_array_equal(got, track_singular(memory, np.array(sigmas), t * 1e-3, 0.05))
         ctx.SetDiscreteState(got)
+
+
+@pytest.mark.parametrize("rate", [1e3, [1e3] * 6 + [0.0]])
+def test_limiter_kernel_equals_limit_torque_inside_and_outside_the_box(rate):
+    """The limiter's outputs — through the compiled in-box test when the demand is inside the
+    box, through `limit_torque` when not — equal `limit_torque` and the demand bit for bit,
+    before and after the first tick, with the tasks' weight 1 and below it."""
+    from drake_prioctl import safety_kernel
+
+    m = 3
+    dut = TorqueLimiter(num_velocities=7, num_terms=m, effort=EFFORT, rate=rate, time_step=1e-3)
+    assert dut._compiled == safety_kernel.prepare_limiter(m)
+    ctx = dut.CreateDefaultContext()
+    rng = np.random.default_rng(3)
+    seen = set()
+    for k in range(120):
+        scale = rng.choice([0.05, 0.3, 1.0])
+        base = rng.uniform(-1, 1, 7) * EFFORT * scale
+        terms = [rng.uniform(-1, 1, 7) * EFFORT * scale for _ in range(m)]
+        weight = rng.choice([1.0, 0.4])
+        previous = np.r_[base + rng.uniform(-2, 2, 7), float(k % 2)]
+        dut.GetInputPort("base_generalized_force_commanded").FixValue(ctx, base)
+        for j, term in enumerate(terms):
+            dut.GetInputPort(f"term_{j + 1}_generalized_force_commanded").FixValue(ctx, term)
+        dut.GetInputPort("task_weight_commanded").FixValue(ctx, [weight])
+        ctx.SetDiscreteState(previous)
+        weighted = terms if weight == 1.0 else [weight * t for t in terms]
+        lo, hi = dut.box(previous)
+        applied, scales, clipped = limit_torque(base, weighted, lo, hi, EFFORT)
+        seen.add(bool(clipped or (scales < 1.0).any()))
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("generalized_force_commanded").Eval(ctx), applied
+        )
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("generalized_force_desired").Eval(ctx), base + sum(weighted)
+        )
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("limiting_estimated").Eval(ctx), np.r_[scales, float(clipped)]
+        )
+    assert seen == {True, False}
+
+
+def test_limiter_kernel_rejects_a_nan_demand():
+    """A NaN in the demand is not inside the box: the kernel hands it to `limit_torque`."""
+    from drake_prioctl import safety_kernel
+
+    if not safety_kernel.prepare_limiter(1):
+        pytest.skip("the compiled kernels are off")
+    z = np.zeros(7)
+    base = z.copy()
+    base[3] = np.nan
+    previous = np.zeros(8)
+    assert safety_kernel.demand_within_box(base, (z,), 1.0, previous, EFFORT, z).size == 0
+    assert safety_kernel.demand_within_box(z, (z,), 1.0, previous, EFFORT, z).size == 2 * 7 + 2

@@ -13,6 +13,7 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
+from drake_prioctl import safety_kernel
 from drake_prioctl.errors import ConfigError
 
 
@@ -135,6 +136,11 @@ class TorqueLimiter(LeafSystem):
         self._h = float(time_step)
         self.effort = self._effort
         self.rate = self._rate
+        m = int(num_terms)
+        self._tau_slot = slice(0, n)
+        self._demand_slot, self._applied_slot = slice(0, n), slice(n, 2 * n)
+        self._limiting_slot = slice(2 * n, 2 * n + m + 1)
+        self._compiled = safety_kernel.prepare_limiter(m)  # compile or load it now, not in a tick
         self._base = self.DeclareVectorInputPort("base_generalized_force_commanded", n)
         self._terms = [
             self.DeclareVectorInputPort(f"term_{k + 1}_generalized_force_commanded", n)
@@ -189,26 +195,41 @@ class TorqueLimiter(LeafSystem):
         return base, [weight * p.Eval(context) for p in self._terms]
 
     def _calc_limited(self, context: Context, value) -> None:
+        # The cache holds [demand (nv), applied (nv), α_1 … α_m, clipped] in one array.
+        previous = context.get_discrete_state(self._previous).get_value()
+        if self._compiled:  # the usual tick: the demand is inside the box, nothing is shed
+            weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
+            limited = safety_kernel.demand_within_box(
+                self._base.Eval(context),
+                tuple([p.Eval(context) for p in self._terms]),
+                float(weight),
+                previous,
+                self._effort,
+                self._step,
+            )
+            if limited.size:
+                value.set_value(limited)
+                return
         base, terms = self._inputs(context)
-        lo, hi = self.box(context.get_discrete_state(self._previous).get_value())
+        lo, hi = self.box(previous)
         demand = base + sum(terms) if terms else base
         applied, scales, clipped = limit_torque(base, terms, lo, hi, self._effort)
-        value.set_value((demand, applied, np.append(scales, float(clipped))))
-
-    def _limited(self, context: Context):
-        return self._cache.Eval(context)
+        value.set_value(np.concatenate([demand, applied, scales, [float(clipped)]]))
 
     def _calc_applied(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._limited(context)[1])
+        output.SetFromVector(self._cache.Eval(context)[self._applied_slot])
 
     def _calc_demand(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._limited(context)[0])
+        output.SetFromVector(self._cache.Eval(context)[self._demand_slot])
 
     def _calc_limiting(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._limited(context)[2])
+        output.SetFromVector(self._cache.Eval(context)[self._limiting_slot])
 
     def _update(self, context: Context, discrete_state) -> None:
-        discrete_state.set_value(self._previous, np.append(self._applied.Eval(context), 1.0))
+        # The framework hands over a copy of the current state: only τ_prev and `started` change.
+        previous = discrete_state.get_mutable_value(self._previous)
+        previous[self._tau_slot] = self._applied.Eval(context)
+        previous[-1] = 1.0
 
 
 # The supervisor's discrete state, by slot: mode (0 tasks, 1 fallback), β (blend, 0 → 1),
@@ -374,6 +395,9 @@ class SafetySupervisor(LeafSystem):
         )
         self.effort = self._effort
         self._engage = float(engage)
+        self._zeros = np.zeros(n)  # the torque while the tasks run (SetFromVector copies it)
+        self._reported = np.array([_MODE, _BLEND, _T, _JOINT, _VALUE])
+        self._compiled = safety_kernel.available()
         self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
         self._residual = self.DeclareVectorInputPort("external_generalized_force_estimated", n)
         initial = np.zeros(_HOLD + n)
@@ -405,10 +429,10 @@ class SafetySupervisor(LeafSystem):
 
     def _calc_torque(self, context: Context, output: BasicVector) -> None:
         m = self._memory_value(context)
-        n = self._effort.size
         if m[_BLEND] <= 0.0:  # the tasks run: no torque, and no need to read the state
-            output.SetFromVector(np.zeros(n))
+            output.SetFromVector(self._zeros)
             return
+        n = self._effort.size
         x = self._state.Eval(context)
         q, v = x[:n], x[n:]
         error = m[_HOLD:] - q
@@ -417,19 +441,22 @@ class SafetySupervisor(LeafSystem):
         output.SetFromVector(m[_BLEND] * (self._K * error - self._B * v))
 
     def _calc_state(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(
-            self._memory_value(context)[:_HOLD][[_MODE, _BLEND, _T, _JOINT, _VALUE]]
-        )
+        output.SetFromVector(self._memory_value(context)[self._reported])
 
     def _update(self, context: Context, discrete_state) -> None:
         r = self._residual.Eval(context)
-        ratio = np.abs(r) / self._effort
         memory = self._memory_value(context)
-        if memory[_MODE] == TASKS and memory[_BLEND] <= 0.0 and ratio.max() <= self._engage:
+        if self._compiled:
+            quiet = safety_kernel.supervisor_quiet(r, self._effort, memory, self._engage)
+        else:
+            quiet = memory[_MODE] == TASKS and memory[_BLEND] <= 0.0
+            quiet = quiet and (np.abs(r) / self._effort).max() <= self._engage
+        if quiet:
             # The tasks run and nothing engages (masking joint-limit reactions below only lowers
-            # the ratio): `supervise` would return the state as it is.
-            discrete_state.set_value(self._memory, memory)
+            # the ratio): `supervise` would return the state as it is, and the framework hands
+            # this update a copy of it.
             return
+        ratio = np.abs(r) / self._effort
         x = self._state.Eval(context)
         n = self._effort.size
         if self._position_limits is not None:
@@ -511,6 +538,7 @@ class SingularityMonitor(LeafSystem):
         super().__init__()
         self._levels = int(num_levels)
         self._threshold = float(threshold)
+        self._compiled = safety_kernel.available()
         self._hierarchy = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._memory = self.DeclareDiscreteState(3 * self._levels)
         self._closed = self.DeclareAbstractState(AbstractValue.Make(()))
@@ -554,9 +582,13 @@ class SingularityMonitor(LeafSystem):
     def _update(self, context: Context, state) -> None:
         memory = context.get_discrete_state(self._memory).get_value()
         sigma = self._sigma(context)
-        if sigma.min() >= self._threshold and not memory[::3].any():
-            # No event open and none starting: `track_singular` would return `memory` as it is.
-            state.get_mutable_discrete_state(self._memory).set_value(memory)
+        if self._compiled:
+            quiet = safety_kernel.monitor_quiet(sigma, memory, self._threshold)
+        else:
+            quiet = sigma.min() >= self._threshold and not memory[::3].any()
+        if quiet:
+            # No event open and none starting: `track_singular` would return `memory` as it is,
+            # and the framework hands this update a copy of the state.
             return
         t = context.get_time()
         after = track_singular(memory, sigma, t, self._threshold)
