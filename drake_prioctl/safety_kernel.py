@@ -1,13 +1,14 @@
-"""The per-tick tests of the safety layer (systems/safety.py) as compiled kernels.
+"""The per-tick tests of the safety layer (systems/safety.py, systems/joint_limits.py) as
+compiled kernels.
 
-Each tick the limiter, the supervisor and the singularity monitor first ask whether anything
-has to be done: the demand inside the limiter's box, no joint past the supervisor's `engage`,
-no level singular. Almost always nothing has, and the answer took about ten numpy calls on
-7-vectors (1 µs each, most of it call overhead). Each kernel here gives that answer in one
-call, with the same arithmetic element by element, so that on the usual path the systems
-return exactly what their general numpy functions (`limit_torque`, `supervise`,
-`track_singular`) would; when the answer is "something happens" (or a value is NaN) the
-system runs the general function itself.
+Each tick the limiter, the supervisor, the singularity monitor and the joint-limit guard first
+ask whether anything has to be done: the demand inside the limiter's box, no joint past the
+supervisor's `engage`, no level singular, no joint inside the guard's margin. Almost always
+nothing has, and the answer took about ten numpy calls on 7-vectors (1 µs each, most of it
+call overhead). Each kernel here gives that answer in one call, with the same arithmetic
+element by element, so that on the usual path the systems return exactly what their general
+numpy functions (`limit_torque`, `supervise`, `track_singular`, `limit_torque_of`) would; when
+the answer is "something happens" (or a value is NaN) the system runs the general function.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from drake_prioctl import jit
 
-__all__ = ["available", "demand_within_box", "monitor_quiet", "supervisor_quiet"]
+__all__ = ["available", "demand_within_box", "in_margins", "monitor_quiet", "supervisor_quiet"]
 
 
 @jit.njit
@@ -85,6 +86,20 @@ def monitor_quiet(sigma, memory, threshold: float) -> bool:
     return bool(_monitor_quiet(sigma, memory, float(threshold)))
 
 
+@jit.njit
+def _in_margins(q, lower, upper, margin):
+    for j in range(q.shape[0]):
+        if q[j] - lower[j] < margin or upper[j] - q[j] < margin:
+            return True
+    return False
+
+
+def in_margins(q, lower, upper, margin: float) -> bool:
+    """`joint_limits.in_margins` in one call: whether some joint is inside `margin` of a limit
+    (a NaN joint is not, as there)."""
+    return bool(_in_margins(q, lower, upper, float(margin)))
+
+
 _state: dict = {"ready": None, "terms": set()}
 
 
@@ -101,6 +116,7 @@ def available() -> bool:
             for memory in (frozen, frozen.copy()):
                 _supervisor_quiet(z, z + 1.0, memory, 0.5)
                 _monitor_quiet(np.ones(2), memory, 0.1)
+                _in_margins(memory[:7], z, z, 0.1)
 
         _state["ready"] = jit.first_call("the safety kernels", call)
     return bool(_state["ready"]) and jit.enabled()

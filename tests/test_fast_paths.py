@@ -11,6 +11,7 @@ import pytest
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import MultibodyPlant
 
+from drake_prioctl import safety_kernel
 from drake_prioctl.models import PAPER_Q, add_robot
 from drake_prioctl.systems.controller import ArmDynamics
 from drake_prioctl.systems.joint_limits import (
@@ -45,6 +46,8 @@ def test_outside_the_margins_activation_is_exactly_zero_and_the_guard_agrees():
         q[rng.integers(7)] = rng.choice([LOWER[0] + margin, UPPER[0] - margin, 0.0])  # edges
         v = rng.standard_normal(7)
         inside = in_margins(q, LOWER, UPPER, margin)
+        if safety_kernel.available():  # the compiled test the guard's port takes
+            assert safety_kernel.in_margins(q, LOWER, UPPER, margin) == inside
         seen.add(inside)
         if not inside:
             push, active = activation(q, LOWER, UPPER, margin)
@@ -164,8 +167,6 @@ def test_limiter_kernel_equals_limit_torque_inside_and_outside_the_box(rate):
     """The limiter's outputs — through the compiled in-box test when the demand is inside the
     box, through `limit_torque` when not — equal `limit_torque` and the demand bit for bit,
     before and after the first tick, with the tasks' weight 1 and below it."""
-    from drake_prioctl import safety_kernel
-
     m = 3
     dut = TorqueLimiter(num_velocities=7, num_terms=m, effort=EFFORT, rate=rate, time_step=1e-3)
     assert dut._compiled == safety_kernel.prepare_limiter(m)
@@ -201,8 +202,6 @@ def test_limiter_kernel_equals_limit_torque_inside_and_outside_the_box(rate):
 
 def test_limiter_kernel_rejects_a_nan_demand():
     """A NaN in the demand is not inside the box: the kernel hands it to `limit_torque`."""
-    from drake_prioctl import safety_kernel
-
     if not safety_kernel.prepare_limiter(1):
         pytest.skip("the compiled kernels are off")
     z = np.zeros(7)
@@ -211,3 +210,40 @@ def test_limiter_kernel_rejects_a_nan_demand():
     previous = np.zeros(8)
     assert safety_kernel.demand_within_box(base, (z,), 1.0, previous, EFFORT, z).size == 0
     assert safety_kernel.demand_within_box(z, (z,), 1.0, previous, EFFORT, z).size == 2 * 7 + 2
+
+
+def test_singularity_events_read_back_exactly_from_the_monitor_state():
+    """The ended events, kept in the monitor's state as JSON text, come out of
+    `singularity_events_estimated` as exactly the dicts `closed_events` made (every float bit
+    for bit), with the open event ending at the context's time."""
+    from types import SimpleNamespace
+
+    from pydrake.common.value import AbstractValue
+
+    from drake_prioctl.systems.safety import SingularityMonitor, closed_events, track_singular
+
+    dut = SingularityMonitor(num_levels=2, threshold=0.05, time_step=1e-3)
+    ctx = dut.CreateDefaultContext()
+    rng = np.random.default_rng(4)
+    expected = []
+    for k in range(40):
+        sigmas = rng.choice([0.01, 0.3], 2) * rng.uniform(0.5, 1.5, 2)
+        levels = [SimpleNamespace(sigma=s) for s in sigmas]
+        snapshot = SimpleNamespace(hierarchy=SimpleNamespace(levels=levels))
+        dut.GetInputPort("hierarchy").FixValue(ctx, AbstractValue.Make(snapshot))
+        t = k * 1.1e-3 / 3.0
+        ctx.SetTime(t)
+        memory = ctx.get_discrete_state_vector().value().copy()
+        expected += closed_events(memory, track_singular(memory, sigmas, t, 0.05), t)
+        state = ctx.Clone().get_mutable_state()
+        dut.CalcForcedUnrestrictedUpdate(ctx, state)
+        ctx.SetDiscreteState(state.get_discrete_state().get_vector().value())
+        ctx.SetAbstractState(0, state.get_abstract_state().get_value(0).get_value())
+    memory = ctx.get_discrete_state_vector().value()
+    still = closed_events(memory, np.zeros_like(memory), ctx.get_time())  # open, ending now
+    want = sorted(expected + still, key=lambda e: (e["start"], e["level"]))
+    events = dut.GetOutputPort("singularity_events_estimated").Eval(ctx)
+    assert len(expected) >= 3 and events == want
+    assert [[type(v) for v in e.values()] for e in events] == [
+        [type(v) for v in e.values()] for e in want
+    ]

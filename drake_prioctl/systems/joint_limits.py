@@ -30,6 +30,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from drake_prioctl import safety_kernel
 from drake_prioctl.errors import ConfigError
 
 
@@ -104,6 +105,8 @@ class JointLimitGuard(LeafSystem):
             raise ConfigError("limits.guard_margin", margin, "a positive angle [rad]")
         self._stiffness = 2.0 * self._peak / self._margin  # at the limit [Nm/rad]
         self.margin = self._margin
+        self._zeros = np.zeros(n)  # the torque outside the margins (SetFromVector copies it)
+        self._in_margins = safety_kernel.in_margins if safety_kernel.available() else in_margins
         self._dynamics = self.DeclareAbstractInputPort("arm_dynamics", AbstractValue.Make(None))
         self.DeclareVectorOutputPort(
             "generalized_force_commanded",
@@ -114,7 +117,7 @@ class JointLimitGuard(LeafSystem):
 
     def torque(self, dynamics) -> np.ndarray:
         """The guard's torque at the state of `dynamics` (an ArmDynamics), (nv,)."""
-        if not in_margins(dynamics.q, self._lower, self._upper, self._margin):
+        if not self._in_margins(dynamics.q, self._lower, self._upper, self._margin):
             return np.zeros(self._lower.size)  # what limit_torque_of gives outside the margins
         damping = 2.0 * np.sqrt(self._stiffness * np.diag(dynamics.M))
         return limit_torque_of(
@@ -122,4 +125,8 @@ class JointLimitGuard(LeafSystem):
         )
 
     def _calc_torque(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.torque(self._dynamics.Eval(context)))
+        dynamics = self._dynamics.Eval(context)
+        if not self._in_margins(dynamics.q, self._lower, self._upper, self._margin):
+            output.SetFromVector(self._zeros)  # the usual tick, far from the limits
+            return
+        output.SetFromVector(self.torque(dynamics))

@@ -91,6 +91,7 @@ class MomentumObserver(LeafSystem):
         self._h = float(time_step)
         self._trapezoidal = discretisation == "trapezoidal"
         self.gain = K
+        self._no_contact = np.zeros(n)
         self.discretisation = discretisation
         observer_kernel.available()  # compile or load the compiled step now, not in a tick
 
@@ -140,7 +141,7 @@ class MomentumObserver(LeafSystem):
     def _contact(self, context: Context) -> np.ndarray:
         if self._contact_input.HasValue(context):
             return self._contact_input.Eval(context)
-        return np.zeros(self._n)
+        return self._no_contact  # never written: `step` and `reference_step` only read it
 
     def _initial_memory(self, context: Context) -> np.ndarray:
         p, beta, M = self._terms(self._dynamics_input.Eval(context))
@@ -194,7 +195,7 @@ class MomentumObserver(LeafSystem):
         discrete_state.set_value(self._memory, self._initial_memory(context))
 
     def _update(self, context: Context, discrete_state) -> None:
-        memory = context.get_discrete_state(self._memory).get_value()
+        memory = context.get_discrete_state().value(self._memory)
         if memory[0] < 0.5:  # a context that skipped the initialization event
             discrete_state.set_value(self._memory, self._initial_memory(context))
             return
@@ -206,4 +207,4 @@ class MomentumObserver(LeafSystem):
 
     def _calc_residual(self, context: Context, output) -> None:
         _, _, c, d, _, _ = self._layout
-        output.SetFromVector(context.get_discrete_state(self._memory).get_value()[c:d])
+        output.SetFromVector(context.get_discrete_state().value(self._memory)[c:d])

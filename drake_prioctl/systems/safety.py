@@ -3,6 +3,8 @@
 The per-tick math is in pure numpy functions (`limit_torque`), which the LeafSystems call.
 """
 
+import json
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (
@@ -196,7 +198,7 @@ class TorqueLimiter(LeafSystem):
 
     def _calc_limited(self, context: Context, value) -> None:
         # The cache holds [demand (nv), applied (nv), α_1 … α_m, clipped] in one array.
-        previous = context.get_discrete_state(self._previous).get_value()
+        previous = context.get_discrete_state().value(self._previous)
         if self._compiled:  # the usual tick: the demand is inside the box, nothing is shed
             weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
             limited = safety_kernel.demand_within_box(
@@ -422,7 +424,7 @@ class SafetySupervisor(LeafSystem):
         )
 
     def _memory_value(self, context: Context) -> np.ndarray:
-        return context.get_discrete_state(self._memory).get_value()
+        return context.get_discrete_state().value(self._memory)
 
     def _calc_weight(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector([1.0 - self._memory_value(context)[_BLEND]])
@@ -512,7 +514,10 @@ class SingularityMonitor(LeafSystem):
     Reads each level's relative σ_min (`Level.sigma`, set by the hierarchy's singularity
     handling) and keeps, per level, whether it is in an event (σ below `threshold`), when the
     event started and the smallest σ so far, in its discrete state (`track_singular`), and the
-    events that have ended in its abstract state (`closed_events`). A lower level that loses
+    events that have ended in its abstract state (`closed_events`, kept as JSON text: pydrake
+    deep-copies a Python object held in the state at every unrestricted update, that is every
+    tick, while a str is copied in C++; JSON writes each float by its repr, so it reads back
+    exactly). A lower level that loses
     rank to the levels above shows here: none vanishes silently.
 
     .. pydrake_system::
@@ -541,7 +546,7 @@ class SingularityMonitor(LeafSystem):
         self._compiled = safety_kernel.available()
         self._hierarchy = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
         self._memory = self.DeclareDiscreteState(3 * self._levels)
-        self._closed = self.DeclareAbstractState(AbstractValue.Make(()))
+        self._closed = self.DeclareAbstractState(AbstractValue.Make("[]"))
         self.DeclarePeriodicUnrestrictedUpdateEvent(float(time_step), 0.0, self._update)
         # The same update as a forced event, which a simulation never triggers: `bench` times
         # the tick's updates with it (pydrake offers no call for one periodic unrestricted event).
@@ -571,8 +576,8 @@ class SingularityMonitor(LeafSystem):
         output.SetFromVector(self._sigma(context))
 
     def _calc_events(self, context: Context, output) -> None:
-        memory = context.get_discrete_state(self._memory).get_value()
-        closed = context.get_abstract_state(self._closed).get_value()
+        memory = context.get_discrete_state().value(self._memory)
+        closed = json.loads(context.get_abstract_state(self._closed).get_value())
         output.set_value(event_list(closed, memory, context.get_time()))
 
     def _forced_update(self, context: Context, state) -> EventStatus:
@@ -580,7 +585,7 @@ class SingularityMonitor(LeafSystem):
         return EventStatus.Succeeded()
 
     def _update(self, context: Context, state) -> None:
-        memory = context.get_discrete_state(self._memory).get_value()
+        memory = context.get_discrete_state().value(self._memory)
         sigma = self._sigma(context)
         if self._compiled:
             quiet = safety_kernel.monitor_quiet(sigma, memory, self._threshold)
@@ -592,8 +597,8 @@ class SingularityMonitor(LeafSystem):
             return
         t = context.get_time()
         after = track_singular(memory, sigma, t, self._threshold)
-        closed = context.get_abstract_state(self._closed).get_value()
         ended = closed_events(memory, after, t)
         state.get_mutable_discrete_state(self._memory).set_value(after)
         if ended:
-            state.get_mutable_abstract_state(self._closed).set_value((*closed, *ended))
+            closed = json.loads(context.get_abstract_state(self._closed).get_value())
+            state.get_mutable_abstract_state(self._closed).set_value(json.dumps(closed + ended))
