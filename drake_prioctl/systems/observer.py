@@ -104,6 +104,7 @@ class MomentumObserver(LeafSystem):
         # state-dependent integrand of the chosen discretisation.
         self._layout = np.cumsum([1, n, n, n, n, n * n])
         self._memory = self.DeclareDiscreteState(int(self._layout[-1]))
+        self._r_slot = slice(int(self._layout[2]), int(self._layout[3]))  # r(k) in the memory
         self._residual_output = self.DeclareVectorOutputPort(
             "external_generalized_force_estimated",
             n,
@@ -206,5 +207,4 @@ class MomentumObserver(LeafSystem):
         )
 
     def _calc_residual(self, context: Context, output) -> None:
-        _, _, c, d, _, _ = self._layout
-        output.SetFromVector(context.get_discrete_state().value(self._memory)[c:d])
+        output.SetFromVector(context.get_discrete_state().value(self._memory)[self._r_slot])
