@@ -35,7 +35,13 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder
 
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
-from drake_prioctl.builder import BuiltScenario, add_joint_friction, add_pushes, build_scenario
+from drake_prioctl.builder import (
+    BuiltScenario,
+    add_joint_friction,
+    add_pushes,
+    add_scenario_scene,
+    build_scenario,
+)
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import (
     LevelConfig,
@@ -45,7 +51,7 @@ from drake_prioctl.scenarios import (
     load_scenario,
     resolved,
 )
-from drake_prioctl.scene import add_scene, make_model_plant
+from drake_prioctl.scene import make_model_plant
 from drake_prioctl.systems.safety import SingularityMonitor
 
 IDC_KP = 900.0  # [1/s^2]
@@ -65,14 +71,7 @@ def _reference_scene(builder: DiagramBuilder, s: Scenario, q_hold: np.ndarray):
     """The scene and pushes of the resolved `s` under Drake's C++ InverseDynamicsController
     holding `q_hold`, its torque not yet connected: (plant, controller)."""
     # The same simulated robot as ours: its robot_errors and joint friction included.
-    plant, _, _ = add_scene(
-        builder,
-        robot=s.robot,
-        time_step=s.time_step,
-        environment=s.environment,
-        tool=s.tool,
-        robot_errors=s.robot_errors,
-    )
+    plant, _ = add_scenario_scene(builder, s)
     add_joint_friction(builder, plant, s, {})
     idc = builder.AddNamedSystem(
         "controller",
@@ -128,6 +127,14 @@ class _TrivialUpdate(LeafSystem):
         discrete_state.set_value(self._x, self._state.Eval(context))
 
 
+def _updates_each_tick(system) -> bool:
+    """Whether `system` has a per-tick update: a periodic discrete one, or the singularity
+    monitor's unrestricted one."""
+    return system.GetUniquePeriodicDiscreteUpdateAttribute() is not None or isinstance(
+        system, SingularityMonitor
+    )
+
+
 def python_systems(built: BuiltScenario) -> tuple[int, int]:
     """(Python systems, those of them with a per-tick update) in our diagram, the push source
     excepted (the reference diagram has it too)."""
@@ -136,9 +143,7 @@ def python_systems(built: BuiltScenario) -> tuple[int, int]:
         if system.get_name() == "pushes" or not type(system).__module__.startswith("drake_prioctl"):
             continue
         systems += 1
-        updates += system.GetUniquePeriodicDiscreteUpdateAttribute() is not None or isinstance(
-            system, SingularityMonitor
-        )
+        updates += _updates_each_tick(system)
     return systems, updates
 
 
@@ -203,9 +208,9 @@ def bench_case(name: str, *, duration: float | None = None, repeats: int = 2) ->
         _, log = simulate(s, figures=False, replay=False)
         q_hold = log["q"][-1]
     ours, idc, floor = [], [], []
-    counts = python_systems(build_scenario(s))
     for _ in range(max(1, int(repeats))):
         built = build_scenario(s)
+        counts = python_systems(built)
         ours.append(_timed_run(built.diagram, built.plant, q0, s.duration))
         diagram, plant = idc_diagram(s, q_hold)
         idc.append(_timed_run(diagram, plant, q0, s.duration))
@@ -265,12 +270,12 @@ def _controller_updates(built: BuiltScenario, root) -> list:
     it also declares as a forced event so that it can be timed here."""
     out = []
     for system in built.diagram.GetSystems():
-        if system is built.plant:
+        if system is built.plant or not _updates_each_tick(system):
             continue
         ctx = system.GetMyContextFromRoot(root)
         if system.GetUniquePeriodicDiscreteUpdateAttribute() is not None:
             out.append((system, ctx, None))
-        elif isinstance(system, SingularityMonitor):
+        else:
             out.append((system, ctx, system.CreateDefaultContext()))  # receives the update
     return out
 

@@ -729,6 +729,21 @@ def add_pushes(builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenari
     return pushes
 
 
+def add_scenario_scene(builder: DiagramBuilder, s: Scenario):
+    """The simulated scene of the resolved scenario `s` — its robot with its robot_errors, tool
+    and environment: (plant, scene_graph). Every diagram that must simulate the same robot as
+    `build_scenario` (the bench's C++ reference) builds it here."""
+    plant, scene_graph, _ = add_scene(
+        builder,
+        robot=s.robot,
+        time_step=s.time_step,
+        environment=s.environment,
+        tool=s.tool,
+        robot_errors=s.robot_errors,
+    )
+    return plant, scene_graph
+
+
 def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     """Scene, pushes and controller of `scenario` in one diagram; every error before simulating.
 
@@ -738,14 +753,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     """
     s = resolved(scenario)
     builder = DiagramBuilder()
-    plant, scene_graph, _ = add_scene(
-        builder,
-        robot=s.robot,
-        time_step=s.time_step,
-        environment=s.environment,
-        tool=s.tool,
-        robot_errors=s.robot_errors,
-    )
+    plant, scene_graph = add_scenario_scene(builder, s)
     systems = add_selected_controller(builder, plant, s)
     add_joint_friction(builder, plant, s, systems)
     pushes = add_pushes(builder, plant, s)
