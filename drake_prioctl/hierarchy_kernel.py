@@ -551,6 +551,18 @@ def _call(plan, M, Md, Js, Jds, with_dots, params):
     )
 
 
+def _kernel_setup(method, damping, columns) -> bool:
+    """Whether a set-up is the kernel's: Ott's basis, no damping, every split given as a tuple,
+    and the kernel compiled (or loaded) with the JIT on."""
+    return (
+        method == "ott"
+        and damping == 0.0
+        and type(columns) is tuple
+        and all(columns)
+        and (_state["ready"] or warm_up())
+    )
+
+
 def prioritize(
     M: np.ndarray,
     jacobians: Sequence[np.ndarray],
@@ -577,12 +589,8 @@ def prioritize(
     """
     if (
         check
-        or method != "ott"
-        or damping != 0.0
-        or type(columns) is not tuple
-        or not all(columns)
+        or not _kernel_setup(method, damping, columns)
         or (M_dot is None) != (jacobian_dots is None)
-        or not (_state["ready"] or warm_up())
     ):
         status = None
     else:
@@ -645,13 +653,7 @@ class FixedStack:
         self._dims = [int(d) for d in dims]
         self._plan = self._params = None
         columns = options.get("columns")
-        if (
-            options.get("method", "ott") == "ott"
-            and options.get("damping", 0.0) == 0.0
-            and type(columns) is tuple
-            and all(columns)
-            and (_state["ready"] or warm_up())
-        ):
+        if _kernel_setup(options.get("method", "ott"), options.get("damping", 0.0), columns):
             nullspace_dot = bool(options.get("nullspace_dot", True))
             blocks = options.get("blocks")
             try:

@@ -451,7 +451,12 @@ def saturated_command(
     is approached at a bounded speed instead of with a huge acceleration; the result is then
     bounded to |ẍ_c| ≤ max_acceleration. 0 turns a bound off.
     """
-    v_d = (kp / kd) * error
+    return command_toward(kp / kd, kd, error, xdot, max_velocity, max_acceleration)
+
+
+def command_toward(ratio, kd, error, xdot, max_velocity: float, max_acceleration: float):
+    """`saturated_command` with its ratio kp/kd given (a level computes it once)."""
+    v_d = ratio * error
     if max_velocity > 0.0:
         v_d = bounded(v_d, max_velocity)
     return bounded(kd * (v_d - xdot), max_acceleration)
@@ -640,10 +645,8 @@ class TaskLevelController(LeafSystem):
                 out.append(task.command(kin, xd, force, integrals[i]))
             elif saturated is not None:  # saturated_command, its kp/kd computed once
                 ratio, kd, v_max, a_max, slowed = saturated
-                v_d = ratio * task.error(kin)
-                if v_max > 0.0:
-                    v_d = bounded(v_d, v_max * slow if slowed else v_max)
-                out.append(bounded(kd * (v_d - xd), a_max))
+                v_max = v_max * slow if slowed else v_max
+                out.append(command_toward(ratio, kd, task.error(kin), xd, v_max, a_max))
             else:
                 out.append(task.command(kin, xd))
         command = out[0] if self._single else np.concatenate(out)

@@ -105,7 +105,6 @@ class JointLimitGuard(LeafSystem):
             raise ConfigError("limits.guard_margin", margin, "a positive angle [rad]")
         self._stiffness = 2.0 * self._peak / self._margin  # at the limit [Nm/rad]
         self.margin = self._margin
-        self._zeros = np.zeros(n)  # the torque outside the margins (SetFromVector copies it)
         self._in_margins = safety_kernel.in_margins if safety_kernel.available() else in_margins
         self._dynamics = self.DeclareAbstractInputPort("arm_dynamics", AbstractValue.Make(None))
         self.DeclareVectorOutputPort(
@@ -125,8 +124,4 @@ class JointLimitGuard(LeafSystem):
         )
 
     def _calc_torque(self, context: Context, output: BasicVector) -> None:
-        dynamics = self._dynamics.Eval(context)
-        if not self._in_margins(dynamics.q, self._lower, self._upper, self._margin):
-            output.SetFromVector(self._zeros)  # the usual tick, far from the limits
-            return
-        output.SetFromVector(self.torque(dynamics))
+        output.SetFromVector(self.torque(self._dynamics.Eval(context)))

@@ -99,7 +99,6 @@ class PushSource(LeafSystem):
         self._spatial = tuple(np.r_[np.zeros(3), f] for f in self._forces)
         self._full = tuple(self._force(k, 1.0) for k in range(len(pushes)))
         self._zeros = np.zeros(plant.num_velocities())
-        self._windows = tuple((p.start, p.end, p) for p in pushes)
         self.pushes = self._pushes
         self._state_input = self.DeclareVectorInputPort(
             "state", plant.num_positions() + plant.num_velocities()
@@ -122,15 +121,11 @@ class PushSource(LeafSystem):
 
     def active(self, t: float) -> list[tuple[Push, float]]:
         """The pushes acting at time t with their scale, (push, s) with s > 0."""
-        return [(p, s) for p in self._pushes if (s := p.scale(t)) > 0.0]
+        return [(self._pushes[k], s) for k, s in self._scales(t)]
 
     def _scales(self, t: float) -> list[tuple[int, float]]:
         """(index, scale) of each push acting at time t."""
-        return [
-            (k, s)
-            for k, (start, end, p) in enumerate(self._windows)
-            if start < t < end and (s := p.scale(t)) > 0.0
-        ]
+        return [(k, s) for k, p in enumerate(self._pushes) if (s := p.scale(t)) > 0.0]
 
     def _force(self, k: int, s: float) -> ExternallyAppliedSpatialForce:
         """Push k at scale s, as the plant reads it."""

@@ -189,30 +189,21 @@ class TorqueLimiter(LeafSystem):
             hi = np.where(rated, np.minimum(hi, tau + self._step), hi)
         return lo, hi
 
-    def _inputs(self, context: Context):
-        weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
-        base = self._base.Eval(context)
-        if weight == 1.0:  # the tasks run (1 · τ is τ): no product
-            return base, [p.Eval(context) for p in self._terms]
-        return base, [weight * p.Eval(context) for p in self._terms]
-
     def _calc_limited(self, context: Context, value) -> None:
         # The cache holds [demand (nv), applied (nv), α_1 … α_m, clipped] in one array.
         previous = context.get_discrete_state().value(self._previous)
+        weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
+        base = self._base.Eval(context)
+        terms = [p.Eval(context) for p in self._terms]
         if self._compiled:  # the usual tick: the demand is inside the box, nothing is shed
-            weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
             limited = safety_kernel.demand_within_box(
-                self._base.Eval(context),
-                tuple([p.Eval(context) for p in self._terms]),
-                float(weight),
-                previous,
-                self._effort,
-                self._step,
+                base, tuple(terms), float(weight), previous, self._effort, self._step
             )
             if limited.size:
                 value.set_value(limited)
                 return
-        base, terms = self._inputs(context)
+        if weight != 1.0:  # while the tasks run (1 · τ is τ) no product is needed
+            terms = [weight * term for term in terms]
         lo, hi = self.box(previous)
         demand = base + sum(terms) if terms else base
         applied, scales, clipped = limit_torque(base, terms, lo, hi, self._effort)
