@@ -3,8 +3,11 @@
 import copy
 import json
 import logging
+import signal
+import threading
 import time
 from collections.abc import Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -92,6 +95,7 @@ class _Recorder:
         self.eq14 = 0.0
         self.count = 0
         self.diverged: str | None = None
+        self.stop_requested = False  # set by the Ctrl-C handler of simulate()
 
     def _bind(self, root_context) -> None:
         """Look up the ports and subsystem contexts once: the simulator keeps one root context
@@ -176,6 +180,8 @@ class _Recorder:
             e13, e14 = priority_residuals(snapshot.hierarchy)
             self.eq13, self.eq14 = max(self.eq13, e13), max(self.eq14, e14)
         self.count += 1
+        if self.stop_requested:  # Ctrl-C: this tick is logged, the simulation ends after it
+            return EventStatus.ReachedTermination(self.diagram, "interrupted (Ctrl-C)")
         return EventStatus.Succeeded()
 
     def singularity_events(self) -> list[dict] | None:
@@ -573,8 +579,9 @@ def simulate(
     times a simulated second.
     `overrides` (the `--set` assignments that made `scenario`) are recorded in metrics.json.
 
-    On Ctrl-C (KeyboardInterrupt) the outputs of the part simulated so far are written, with
-    "interrupted": true in metrics.json, and the KeyboardInterrupt is raised again.
+    On Ctrl-C the run ends after the step under way (a second Ctrl-C ends it at once); the
+    outputs of the part simulated so far are written, with "interrupted": true in metrics.json,
+    and KeyboardInterrupt is raised.
     """
     s = copy.deepcopy(scenario)
     if compensate is not None:
@@ -609,14 +616,20 @@ def simulate(
         # A diverging state overflows numpy inside the systems: the monitor and the except
         # below report it, in one line, instead of the warnings.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            simulator.Initialize()
-            simulator.AdvanceTo(s.duration)
+            with _ctrl_c_ends_after_the_step(recorder):
+                simulator.Initialize()
+                simulator.AdvanceTo(s.duration)
+        interrupted = recorder.stop_requested
     except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
         # Drake's solver failures (e.g. "The Hessian of the momentum cost ... is NaN") arrive as
         # RuntimeError; the monitor's own stop carries its reason.
         t_fail = simulator.get_context().get_time()
         failure = (t_fail, recorder.diverged or one_line(e), e)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a second Ctrl-C, or one outside the main thread's handler
+        interrupted = True
+    except SystemError as e:  # ... that arrived inside a compiled kernel, which wraps it
+        if not _caused_by_interrupt(e):
+            raise
         interrupted = True
     wall = time.perf_counter() - wall0
     if record:
@@ -656,6 +669,41 @@ def simulate(
     if failure is not None:
         raise SimulationDiverged(failure[0], failure[1], metrics, log) from failure[2]
     return metrics, log
+
+
+@contextmanager
+def _ctrl_c_ends_after_the_step(recorder: _Recorder):
+    """While simulating, the first Ctrl-C asks the monitor to end the run after the current
+    step, so that no KeyboardInterrupt is raised inside Drake or inside a compiled kernel
+    (where numba turns it into a SystemError); a second Ctrl-C interrupts at once.
+
+    The handler is installed only in the main thread (signal handlers cannot be set elsewhere:
+    a run on a worker thread keeps Python's default) and the previous one is restored after.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def request_stop(signum, frame):
+        recorder.stop_requested = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    previous = signal.signal(signal.SIGINT, request_stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _caused_by_interrupt(error: BaseException) -> bool:
+    """Whether a KeyboardInterrupt lies in `error`'s chain of causes."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
 
 
 def _start_meshcat():

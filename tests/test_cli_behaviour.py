@@ -72,6 +72,44 @@ def test_ctrl_c_exits_130_and_keeps_the_partial_run(tmp_path):
     assert (out / "log.npz").is_file() and (out / "tasks.png").is_file()
 
 
+def test_ctrl_c_ends_the_run_after_the_step_and_restores_the_handler(tmp_path):
+    """In-process: SIGINT during simulate() ends the run after the step under way (no
+    KeyboardInterrupt inside Drake or a compiled kernel), writes the outputs, raises
+    KeyboardInterrupt, and leaves Python's own SIGINT handler in place again."""
+    import os
+
+    from drake_prioctl.run import simulate
+
+    sent = []
+
+    def progress(t, duration, wall):
+        if not sent:
+            sent.append(t)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        simulate(load_scenario("case3"), out_dir=tmp_path, duration=2.0, progress=progress)
+    assert signal.getsignal(signal.SIGINT) is before
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    assert metrics["duration_s"] < 0.05  # ended within a step of the signal, not at 2 s
+
+
+def test_an_interrupt_wrapped_by_a_compiled_kernel_is_recognised():
+    """numba re-raises a KeyboardInterrupt from inside a kernel as a SystemError caused by it."""
+    from drake_prioctl.run import _caused_by_interrupt
+
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as inner:
+            raise SystemError("returned a result with an exception set") from inner
+    except SystemError as e:
+        assert _caused_by_interrupt(e)
+    assert not _caused_by_interrupt(SystemError("unrelated"))
+
+
 def test_meshcat_serves_until_ctrl_c(tmp_path):
     """With --meshcat the page still answers after the run ends, until Ctrl-C (exit 0)."""
     proc = _start(["run", "case3", "--duration", "0.1", "--meshcat", "--out", "o"], tmp_path)

@@ -2,7 +2,9 @@
 
 import io
 import json
+import os
 import shutil
+import signal
 import subprocess
 
 import matplotlib.image as mpimg
@@ -38,6 +40,56 @@ def _chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+def _screenshot(page, shot, tmp_path, attempts: int = 2) -> subprocess.CompletedProcess:
+    """Headless Chromium's screenshot of `page`. The flags keep it off the closed network
+    (background networking, QUIC, component updates, sync, first-run), off D-Bus and off a
+    small /dev/shm, each of which can stall a fresh machine's Chromium;
+    --enable-unsafe-swiftshader is software WebGL, whose silent fallback Chromium deprecates.
+    A browser that hangs (seen once in CI, 120 s, with none of these flags) is killed and
+    started once more, with a new profile; the failure then shows the end of its log."""
+    env = dict(os.environ, DBUS_SESSION_BUS_ADDRESS="disabled:")
+    hung = []
+    for attempt in range(attempts):
+        command = [
+            _chromium(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-quic",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            "--disable-dev-shm-usage",
+            "--enable-unsafe-swiftshader",
+            f"--user-data-dir={tmp_path / f'profile{attempt}'}",
+            "--window-size=1000,700",
+            "--virtual-time-budget=8000",
+            "--enable-logging=stderr",
+            "--v=0",
+            f"--screenshot={shot}",
+            page.as_uri(),
+        ]
+        # A session of its own, so that a hung browser is killed with its renderer and GPU
+        # processes, which would otherwise hold the pipes open.
+        browser = subprocess.Popen(
+            command,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            start_new_session=True,
+        )
+        try:
+            out, err = browser.communicate(timeout=90)
+            return subprocess.CompletedProcess(command, browser.returncode, out, err)
+        except subprocess.TimeoutExpired:
+            os.killpg(browser.pid, signal.SIGKILL)
+            _, err = browser.communicate()
+            hung.append(err[-1500:])
+    pytest.fail(f"Chromium hung {attempts} times (90 s each); the end of its last log:\n{hung[-1]}")
+
+
 @pytest.mark.skipif(
     _chromium() is None,
     reason="Chromium is not installed (apt-get install chromium chromium-driver); CI installs it",
@@ -45,27 +97,7 @@ def _chromium() -> str | None:
 def test_replay_opens_in_headless_chromium(case1_short, tmp_path):
     """replay.html loads in headless Chromium without JavaScript errors and shows the robot."""
     shot = tmp_path / "replay.png"
-    # --enable-unsafe-swiftshader: software WebGL, whose silent fallback Chromium deprecates.
-    result = subprocess.run(
-        [
-            _chromium(),
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-background-networking",
-            "--enable-unsafe-swiftshader",
-            f"--user-data-dir={tmp_path / 'profile'}",
-            "--window-size=1000,700",
-            "--virtual-time-budget=8000",
-            "--enable-logging=stderr",
-            "--v=0",
-            f"--screenshot={shot}",
-            (case1_short / "replay.html").as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = _screenshot(case1_short / "replay.html", shot, tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     console = [line for line in result.stderr.splitlines() if "CONSOLE" in line]
     errors = [line for line in console if "Uncaught" in line]  # JavaScript exceptions
