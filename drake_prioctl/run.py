@@ -596,8 +596,6 @@ def simulate(
     meshcat = _start_meshcat if (record or live) else None
     built = build_scenario(s, meshcat=meshcat)
     meshcat = built.meshcat
-    if live:  # announced once every check has passed
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
     plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
@@ -617,6 +615,8 @@ def simulate(
         # below report it, in one line, instead of the warnings.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             with _ctrl_c_ends_after_the_step(recorder):
+                if live:  # announced once every check has passed, with Ctrl-C handled
+                    print(f"Meshcat: {meshcat.web_url()}", flush=True)
                 simulator.Initialize()
                 simulator.AdvanceTo(s.duration)
         interrupted = recorder.stop_requested
