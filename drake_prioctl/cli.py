@@ -506,6 +506,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # Ctrl-C: the outputs written so far are kept
         print("\ndrake-prioctl: interrupted", file=sys.stderr)
         return 130
+    except SystemError as e:  # Ctrl-C inside a compiled kernel (bench, sweep): numba wraps it
+        from drake_prioctl.run import caused_by_interrupt
+
+        if not caused_by_interrupt(e):
+            raise
+        print("\ndrake-prioctl: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # `drake-prioctl list | head -1`: the reader has gone
         # Point stdout at /dev/null so that the interpreter's final flush does not fail again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

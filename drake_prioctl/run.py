@@ -628,7 +628,7 @@ def simulate(
     except KeyboardInterrupt:  # a second Ctrl-C, or one outside the main thread's handler
         interrupted = True
     except SystemError as e:  # ... that arrived inside a compiled kernel, which wraps it
-        if not _caused_by_interrupt(e):
+        if not caused_by_interrupt(e):
             raise
         interrupted = True
     wall = time.perf_counter() - wall0
@@ -695,7 +695,7 @@ def _ctrl_c_ends_after_the_step(recorder: _Recorder):
         signal.signal(signal.SIGINT, previous)
 
 
-def _caused_by_interrupt(error: BaseException) -> bool:
+def caused_by_interrupt(error: BaseException) -> bool:
     """Whether a KeyboardInterrupt lies in `error`'s chain of causes."""
     seen = set()
     while error is not None and id(error) not in seen:

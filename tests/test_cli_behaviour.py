@@ -98,7 +98,7 @@ def test_ctrl_c_ends_the_run_after_the_step_and_restores_the_handler(tmp_path):
 
 def test_an_interrupt_wrapped_by_a_compiled_kernel_is_recognised():
     """numba re-raises a KeyboardInterrupt from inside a kernel as a SystemError caused by it."""
-    from drake_prioctl.run import _caused_by_interrupt
+    from drake_prioctl.run import caused_by_interrupt
 
     try:
         try:
@@ -106,8 +106,8 @@ def test_an_interrupt_wrapped_by_a_compiled_kernel_is_recognised():
         except KeyboardInterrupt as inner:
             raise SystemError("returned a result with an exception set") from inner
     except SystemError as e:
-        assert _caused_by_interrupt(e)
-    assert not _caused_by_interrupt(SystemError("unrelated"))
+        assert caused_by_interrupt(e)
+    assert not caused_by_interrupt(SystemError("unrelated"))
 
 
 def test_meshcat_serves_until_ctrl_c(tmp_path):
