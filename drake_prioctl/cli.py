@@ -70,26 +70,34 @@ def _summary(metrics: dict) -> str:
         )
     if metrics.get("limits"):
         lim, sing, safe = metrics["limits"], metrics["singularity"], metrics["safety"]
+        kinds = [e["kind"] for e in safe["events"]]
+        fallbacks = f"{kinds.count('engage')} fallbacks"
+        if "singular_start" in kinds:  # the approach mode of a singular start is one too
+            fallbacks += " and the approach from a singular start"
         lines.append(
             f"  safety: torque demand peak {lim['peak_demand_ratio']:.2f} and applied "
             f"{lim['peak_applied_ratio']:.2f} of the limits, {lim['saturated_fraction']:.1%} "
             f"of ticks limited; {len(sing['events'])} singular-level events; "
-            f"{sum(e['kind'] == 'engage' for e in safe['events'])} fallbacks "
-            f"({safe['fallback_s']:.2f} s)"
+            f"{fallbacks} ({safe['fallback_s']:.2f} s in joint impedance)"
         )
         for w in sing.get("well_conditioned_error", []):
             scale = 1e3 if w["units"] == "m" else 1.0
             units = "mm" if w["units"] == "m" else w["units"]
             after = w["peak_after_approach"]
+            pushed = w["approach_end_s"] < metrics["duration_s"]  # no pushes: the run's end
+            parts = []
+            if pushed and after is not None:
+                parts.append(f"peak {after * scale:.3f} {units} from {w['approach_end_s']:g} s")
+            if pushed:
+                parts.append(f"{w['peak_during_pushes'] * scale:.3f} {units} in pushes")
+            parts.append(f"final {w['final'] * scale:.3g} {units}")
+            if w.get("settled_s") is not None:
+                parts.append(
+                    f"within {w['tolerance'] * scale:g} {units} from {w['settled_s']:.2f} s"
+                )
             lines.append(
                 f"  {w['task']} (level {w['level']}) along its well-conditioned directions: "
-                + (
-                    f"peak {after * scale:.3f} {units} from {w['approach_end_s']:g} s, "
-                    if after is not None
-                    else ""
-                )
-                + f"{w['peak_during_pushes'] * scale:.3f} {units} in pushes, "
-                + f"final {w['final'] * scale:.3f} {units}"
+                + ", ".join(parts)
             )
     return "\n".join(lines)
 
