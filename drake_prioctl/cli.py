@@ -90,7 +90,11 @@ def _summary(metrics: dict) -> str:
                 parts.append(f"peak {after * scale:.3f} {units} from {w['approach_end_s']:g} s")
             if pushed:
                 parts.append(f"{w['peak_during_pushes'] * scale:.3f} {units} in pushes")
-            parts.append(f"final {w['final'] * scale:.3g} {units}")
+            final = f"final {w['final'] * scale:.3g} {units}"
+            held, dims = w.get("well_conditioned_directions_final"), w.get("level_directions")
+            if held is not None and held < dims:  # a whole singular level's error is empty
+                final += f" ({held} of its {dims} directions well-conditioned at the end)"
+            parts.append(final)
             if w.get("settled_s") is not None:
                 parts.append(
                     f"within {w['tolerance'] * scale:g} {units} from {w['settled_s']:.2f} s"

@@ -8,6 +8,8 @@ scales them) = U diag(λ) Uᵀ, the relative σ_k = √(λ_k / λ_max(J_i M⁻¹
 error projected on the eigenvectors with σ_k ≥ the hierarchy's `singular_start`.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
@@ -24,6 +26,16 @@ def healthy_projector(Linv: np.ndarray, raw: np.ndarray, threshold: float) -> np
     return U_h @ U_h.T
 
 
+class WellConditioned(NamedTuple):
+    """Per measured level index k: `errors[k]` (N, n_k), the task error along the level's
+    well-conditioned directions, and `directions[k]` (N,), how many of its n_k directions were
+    well-conditioned at each tick (0: the whole level was singular, and its error there says
+    nothing)."""
+
+    errors: dict[int, np.ndarray]
+    directions: dict[int, np.ndarray]
+
+
 def well_conditioned_errors(
     model: MultibodyPlant,
     levels,
@@ -32,19 +44,21 @@ def well_conditioned_errors(
     threshold: float,
     sigma_end: float,
     which=None,
-) -> dict[int, np.ndarray]:
+) -> WellConditioned:
     """Per task level index k in `which` (default: all), the error along its well-conditioned
-    directions at every logged tick, (N, n_k): S⁻¹ P S e with S the unit scaling of its tasks'
-    rows and P = `healthy_projector` at relative σ `threshold`; `threshold` and `sigma_end`
-    are the hierarchy's `singular_start` and `singular_end`, so J̄_k is the controller's.
+    directions at every logged tick, (N, n_k), and how many they are (`WellConditioned`). The
+    error is S⁻¹ P S e, with S the unit scaling of its tasks' rows and P = `healthy_projector`
+    at relative σ `threshold`; `threshold` and `sigma_end` are the hierarchy's `singular_start`
+    and `singular_end`, so J̄_k is the controller's.
 
     `model` is the controller's plant, `levels` its task objects per level (TaskHierarchy.levels),
     `q` (N, nq) the logged configurations and `errors[k]` (N, n_k) level k's logged task error.
     """
     which = range(len(levels)) if which is None else sorted(which)
     out = {k: np.zeros_like(np.asarray(errors[k], dtype=float)) for k in which}
+    directions = {k: np.zeros(len(q), dtype=int) for k in which}
     if not out:
-        return out
+        return WellConditioned(out, directions)
     context = model.CreateDefaultContext()
     blocks = [tuple(task.dim for task in level) for level in levels]
     deepest = max(which) + 1  # the levels below the last one measured do not change it
@@ -70,4 +84,5 @@ def well_conditioned_errors(
             outer = np.outer(scale, scale)
             P = healthy_projector((level.Jbar_Minv @ level.Jbar.T) * outer, raw * outer, threshold)
             out[k][j] = (P @ (scale * errors[k][j])) / scale
-    return out
+            directions[k][j] = round(float(np.trace(P)))  # P is an orthogonal projector
+    return WellConditioned(out, directions)

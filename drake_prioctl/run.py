@@ -418,7 +418,9 @@ def well_conditioned_metrics(
 
     Each entry has `peak_after_approach` (the largest from `approach_end_s`, the first push's
     start — or the end of the run without pushes), `peak_during_pushes`, `final`, and
-    `settled_s`, the time from which it stays within `tolerance` (None: it ends beyond it).
+    `settled_s`, the time from which it stays within `tolerance` (None: it ends beyond it),
+    and how many of the level's `level_directions` were well-conditioned at the end and at
+    the least (`well_conditioned_directions_final`, `_min`; 0: the error there is empty).
     Issue 7's promise is that these stay within 1 mm (`tolerance`) while a level is singular.
     """
     singular = sorted({int(e["level"]) - 1 for e in events})
@@ -427,7 +429,7 @@ def well_conditioned_metrics(
     s = built.scenario
     t = log["t"]
     levels = built.systems["hierarchy"].levels
-    errors = well_conditioned_errors(
+    measured = well_conditioned_errors(
         built.systems["model_plant"],
         levels,
         log["q"],
@@ -443,7 +445,7 @@ def well_conditioned_metrics(
     for k in singular:
         start = 0
         for task in levels[k]:
-            norm = np.linalg.norm(errors[k][:, start : start + task.dim], axis=1)
+            norm = np.linalg.norm(measured.errors[k][:, start : start + task.dim], axis=1)
             start += task.dim
             beyond = np.flatnonzero(norm > tolerance)
             if beyond.size == 0:
@@ -463,6 +465,9 @@ def well_conditioned_metrics(
                     "final": float(norm[-1]),
                     "tolerance": tolerance,
                     "settled_s": settled,
+                    "level_directions": int(sum(task.dim for task in levels[k])),
+                    "well_conditioned_directions_final": int(measured.directions[k][-1]),
+                    "well_conditioned_directions_min": int(measured.directions[k].min()),
                 }
             )
     return out

@@ -40,7 +40,9 @@ def test_well_conditioned_error_drops_only_the_stretched_direction():
     assert np.sqrt(lam[0] / lam[-1]) < 0.05 < np.sqrt(lam[1] / lam[-1])
     errors = np.array([1e-2 * U[:, 0], 1e-3 * U[:, 1], 1e-2 * U[:, 0] + 1e-3 * U[:, 2]])
     q = np.array([stretched, stretched, s.q_initial])
-    out = well_conditioned_errors(model, levels, q, [errors], 0.05, 0.01, which=[0])[0]
+    measured = well_conditioned_errors(model, levels, q, [errors], 0.05, 0.01, which=[0])
+    out = measured.errors[0]
+    assert list(measured.directions[0]) == [2, 2, 3]
     np.testing.assert_allclose(out[0], 0.0, atol=1e-12)
     np.testing.assert_allclose(out[1], errors[1], atol=1e-12)
     np.testing.assert_allclose(out[2], errors[2], atol=1e-12)
