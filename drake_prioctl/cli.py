@@ -323,10 +323,12 @@ def cmd_sweep(args) -> int:
 def cmd_list(args) -> int:
     from drake_prioctl.scenarios import load_scenario, scenario_names
 
-    for name in scenario_names():
+    names = scenario_names()
+    width = max((len(name) for name in names), default=0)
+    for name in names:
         s = load_scenario(name)
         robots = ", ".join([s.robot, *sorted(s.robot_variants)])
-        print(f"{name:<8} {s.description}  [robots: {robots}]")
+        print(f"{name:<{width}}  {s.description}  [robots: {robots}]")
     return 0
 
 

@@ -207,6 +207,8 @@ def test_list_shows_every_case(capsys):
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [line.split()[0] for line in lines] == scenario_names()
+    starts = {len(line) - len(line[len(line.split()[0]) :].lstrip()) for line in lines}
+    assert len(starts) == 1, "the descriptions start in one column"
     assert {
         "case1",
         "case2",
