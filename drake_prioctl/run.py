@@ -84,9 +84,17 @@ class _Recorder:
             "tau_applied": [],
         }
         self.sensor = sys.get("ft_sensor")
+        # The true first contact of the tool (plant's contact results), watched until it comes:
+        # the F/T reading crosses a force task's threshold on noise or the tool's own m·a too.
+        self.first_tool_contact: float | None = None
+        self._tool_body = None
         if self.sensor is not None:
             self.rows["force"] = []
             self.rows["contact"] = []
+            self._tool_body = self.sensor.tool_body.index()
+            self._tool_geometries = set(
+                self.plant.GetCollisionGeometriesForBody(self.sensor.tool_body)
+            )
         if "residual_tare" in sys:
             self.rows["r_tared"] = []
         self.errors = [[] for _ in self.levels]
@@ -134,6 +142,20 @@ class _Recorder:
         self._tared = port(sys["residual_tare"]) if "residual_tare" in sys else None
         self._push_source = sys["pushes"]
         self._zeros = np.zeros(self.plant.num_velocities())
+        self._contact_results = (self.plant.get_contact_results_output_port(), self._plant_ctx)
+
+    def _tool_touches(self) -> bool:
+        """Whether any contact of the plant (hydroelastic or point) involves the tool."""
+        results = self._contact_results[0].Eval(self._contact_results[1])
+        for i in range(results.num_hydroelastic_contacts()):
+            surface = results.hydroelastic_contact_info(i).contact_surface()
+            if {surface.id_M(), surface.id_N()} & self._tool_geometries:
+                return True
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            if self._tool_body in (info.bodyA_index(), info.bodyB_index()):
+                return True
+        return False
 
     def __call__(self, root_context):
         if root_context is not getattr(self, "_root", None):
@@ -171,6 +193,8 @@ class _Recorder:
             rows["contact"].append(np.copy(self._contact[0].Eval(self._contact[1])))
         if self._tared is not None:
             rows["r_tared"].append(np.copy(self._tared[0].Eval(self._tared[1])))
+        if self._tool_body is not None and self.first_tool_contact is None and self._tool_touches():
+            self.first_tool_contact = t
         for k, (error_port, ctx) in enumerate(self._errors):
             self.errors[k].append(np.copy(error_port.Eval(ctx)))
         if self.progress is not None and self.count % 100 == 0:
@@ -183,6 +207,10 @@ class _Recorder:
         if self.stop_requested:  # Ctrl-C: this tick is logged, the simulation ends after it
             return EventStatus.ReachedTermination(self.diagram, "interrupted (Ctrl-C)")
         return EventStatus.Succeeded()
+
+    def tool_contact(self) -> dict | None:
+        """{"first_s": the tool's first true contact, or None}; None without a tool sensor."""
+        return None if self._tool_body is None else {"first_s": self.first_tool_contact}
 
     def singularity_events(self) -> list[dict] | None:
         """The SingularityMonitor's events at the last context seen (None: no monitor, or no
@@ -210,9 +238,22 @@ def pushes_start(built: BuiltScenario) -> float:
 
 
 def _task_metrics(
-    task, level: int, e: np.ndarray, t: np.ndarray, during: np.ndarray, first_push: float
+    task,
+    level: int,
+    e: np.ndarray,
+    t: np.ndarray,
+    during: np.ndarray,
+    first_push: float,
+    tool_contact: dict | None = None,
 ) -> dict:
-    """Per-task metrics: error norms, plus contact timing for force and η for orientation."""
+    """Per-task metrics: error norms, plus contact timing for force and η for orientation.
+
+    A force task's `time_to_first_contact_s` is the tool's first true contact,
+    `tool_contact["first_s"]` (None: it never touched), when the run watched the plant's contact
+    results; `first_measured_contact_s` is the first tick at which the measured |f_f| passed
+    the task's `contact_threshold`, what the controller sees. The two differ on a realistic
+    sensor: noise, bias and the tool's m·a while the arm sets off can cross the threshold long
+    before the tool touches (case1_real with sensor.seed=3: 0.013 s against 0.886 s)."""
     norm = np.linalg.norm(e, axis=1)
     units = task.units
     axes = "xyz" if task.kind == "orientation" else task.axes
@@ -241,6 +282,9 @@ def _task_metrics(
         measured = np.linalg.norm(task.target[task.rows] - e, axis=1)  # |f_f| on the axes
         touching = (measured > task.contact_threshold) & (t > 0.0)
         first = float(t[np.argmax(touching)]) if touching.any() else None
+        out["first_measured_contact_s"] = first
+        if tool_contact is not None:
+            first = tool_contact["first_s"]
         out["time_to_first_contact_s"] = first
         settle = None
         if first is not None:
@@ -292,11 +336,13 @@ def compute_metrics(
     tick_s: list[float],
     audit: tuple[float, float],
     singularity_events: list[dict] | None = None,
+    tool_contact: dict | None = None,
 ) -> dict:
     """The metrics of a run (see README): tasks, observer, null space, priority audit, speed.
 
     `singularity_events` are the SingularityMonitor's (its output port at the end of the run;
-    None: no monitor)."""
+    None: no monitor). `tool_contact` is {"first_s": the time of the tool's first true contact,
+    or None} when the run watched for it (None: it did not; see `_task_metrics`)."""
     s = built.scenario
     t = log["t"]
     if t.size == 0:  # failed before the first tick was logged
@@ -321,7 +367,9 @@ def compute_metrics(
         for task in level.tasks:
             e = err[:, start : start + task.dim]
             start += task.dim
-            metrics["tasks"].append(_task_metrics(task, k + 1, e, t, during, pushes_start(built)))
+            metrics["tasks"].append(
+                _task_metrics(task, k + 1, e, t, during, pushes_start(built), tool_contact)
+            )
     metrics["intervals"] = push_intervals(built)
     firsts = [
         t["time_to_first_contact_s"]
@@ -655,6 +703,7 @@ def simulate(
             recorder.tick_s,
             (recorder.eq13, recorder.eq14),
             recorder.singularity_events(),
+            recorder.tool_contact(),
         )
     metrics["interrupted"] = interrupted
     metrics["overrides"] = list(overrides)

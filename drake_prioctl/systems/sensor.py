@@ -132,6 +132,11 @@ class ForceTorqueSensor(LeafSystem):
             ticket,
         )
 
+    @property
+    def tool_body(self):
+        """The tool: the weld's child body, whose contacts the sensor measures."""
+        return self._tool
+
     def raw_wrench(self, context: Context) -> np.ndarray:
         """f_f at the tip centre in world, [τ (3), f (3)], biased, before noise and filter."""
         plant, ctx = self._plant, self._ctx
