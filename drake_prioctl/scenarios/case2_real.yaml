@@ -100,12 +100,14 @@ robot_errors:
 # ---- What the controller reads, as over FRI at 1 kHz. ----
 # Link-side resolution of a 14-bit motor encoder behind a 160:1 gear is 2.4e-6 rad; the
 # velocity is a filtered difference of the measured positions; the command is applied one 1 ms
-# cycle later.
+# cycle later. The 50 Hz velocity filter (a 3° lag at the tasks' 2.5 Hz) keeps the encoder noise,
+# which K_obs M passes into r, under the 1 N m/ms rate limit: at 100 Hz the limiter clipped 32 %
+# of the ticks, at 50 Hz 3 %, and the errors in the pushes are as small or smaller.
 sensing:
   encoder_resolution: 2.4e-6
   encoder_noise_std: 1.0e-6
   velocity: differentiated
-  velocity_cutoff_hz: 100.0
+  velocity_cutoff_hz: 50.0
   command_delay_ticks: 1
   command_jitter_ticks: 0
   seed: 8
