@@ -732,9 +732,17 @@ def _ctrl_c_ends_after_the_step(recorder: _Recorder):
     (where numba turns it into a SystemError); a second Ctrl-C interrupts at once.
 
     The handler is installed only in the main thread (signal handlers cannot be set elsewhere:
-    a run on a worker thread keeps Python's default) and the previous one is restored after.
+    a run on a worker thread keeps Python's default), only over a handler Python can put back,
+    which it restores after, and not where SIGINT is ignored.
     """
-    if threading.current_thread() is not threading.main_thread():
+    current = (
+        signal.getsignal(signal.SIGINT)
+        if threading.current_thread() is threading.main_thread()
+        else None
+    )
+    # None: another thread, or a handler set outside Python, which could not be put back;
+    # SIG_IGN: the process ignores Ctrl-C, and so does the run.
+    if current is None or current is signal.SIG_IGN:
         yield
         return
 
