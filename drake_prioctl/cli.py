@@ -59,10 +59,16 @@ def _summary(metrics: dict) -> str:
             f"  observer estimate error: peak {o['peak_error']:.3f} Nm, rms {o['rms_error']:.3f} "
             f"Nm (peak push torque {o['peak_true']:.2f} Nm)"
         )
-    lines.append(
+    line = (
         f"  null space: peak deflection {ns['peak_joint_deflection']:.4f} rad, "
-        f"final error {ns['final_joint_error']:.4f} rad"
+        f"final error {ns['final_joint_error']:.4f} rad from q_d"
     )
+    if ns.get("per_push"):
+        line += (
+            f"; yields up to {ns['peak_push_yield']:.4f} rad in the pushes and is up to "
+            f"{ns['largest_yield_after']:.4f} rad from its pre-push pose after them"
+        )
+    lines.append(line)
     if a is not None:
         lines.append(
             f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "

@@ -411,11 +411,18 @@ def compute_metrics(
     per_push = []
     pushes = built.systems["pushes"].pushes
     starts = sorted({p.start for p in pushes})
+    spans = push_intervals(built)
     for i, p in enumerate(pushes):
         window = (t >= p.start) & (t <= p.end)
         later = [st for st in starts if st >= p.end]
         after_t = later[0] if later else t[-1]
         idx = int(np.searchsorted(t, after_t) - 1)
+        # The yield: the joints' motion from just before the push's interval (overlapping
+        # pushes merged) — with the tasks exact, what the null space gave way. |q − q_d| alone
+        # also holds the tasks' own motion away from q_d (Case I's 4 cm descent: 0.07 rad).
+        span = next(sp for sp in spans if sp["start"] <= p.start <= sp["end"])
+        before = max(int(np.searchsorted(t, span["start"])) - 1, 0)
+        moved = np.abs(log["q"] - log["q"][before]).max(axis=1)
         per_push.append(
             {
                 "push": i,
@@ -423,6 +430,9 @@ def compute_metrics(
                 "peak_deflection_rad": float(dq[window].max()) if window.any() else 0.0,
                 "time_after_s": float(t[idx]),
                 "deflection_after_rad": float(dq[idx]),
+                "time_before_s": float(t[before]),
+                "peak_yield_rad": float(moved[window].max()) if window.any() else 0.0,
+                "yield_after_rad": float(moved[idx]),
             }
         )
     metrics["nullspace"] = {
@@ -430,6 +440,8 @@ def compute_metrics(
         "q_desired": [float(v) for v in q_d],
         "peak_joint_deflection": float(dq.max()),
         "final_joint_error": float(dq[-1]),
+        "peak_push_yield": max((e["peak_yield_rad"] for e in per_push), default=0.0),
+        "largest_yield_after": max((e["yield_after_rad"] for e in per_push), default=0.0),
         "per_push": per_push,
         "stick_band": stick_band(s),
     }

@@ -101,3 +101,16 @@ def test_scenario_not_mutated():
     before = copy.deepcopy(s)
     simulate(s, compensate=False, duration=0.05)
     assert s == before
+
+
+def test_case3_push_yield_is_measured_from_before_each_push(case3_runs):
+    """Per push, the yield is the joints' motion from just before the push: for the first push
+    (from rest at q_d) it equals the deflection from q_d, and a push at the task point yields
+    far less than the far one."""
+    _, on, _, _, _ = case3_runs
+    ns = on["nullspace"]
+    far, at_task = ns["per_push"][0], ns["per_push"][1]
+    assert abs(far["peak_yield_rad"] - far["peak_deflection_rad"]) < 1e-3
+    assert at_task["peak_yield_rad"] < 0.5 * far["peak_yield_rad"]
+    assert at_task["time_before_s"] < 4.5 <= at_task["time_before_s"] + 0.002
+    assert ns["peak_push_yield"] == max(p["peak_yield_rad"] for p in ns["per_push"])
