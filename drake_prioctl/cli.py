@@ -14,7 +14,12 @@ from pathlib import Path
 
 from drake_prioctl import __version__
 from drake_prioctl.comparison import DISPLAY_UNITS
-from drake_prioctl.errors import ConfigError, PrioctlError, SimulationDiverged
+from drake_prioctl.errors import (
+    ConfigError,
+    PrioctlError,
+    SimulationDiverged,
+    caused_by_interrupt,
+)
 
 _CHECKOUT = Path(__file__).resolve().parent.parent
 #: The checkout's diagrams/ (committed); from an installed wheel, ./diagrams.
@@ -523,13 +528,8 @@ def main(argv: list[str] | None = None) -> int:
     except PrioctlError as e:
         print(f"drake-prioctl: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C: the outputs written so far are kept
-        print("\ndrake-prioctl: interrupted", file=sys.stderr)
-        return 130
-    except SystemError as e:  # Ctrl-C inside a compiled kernel (bench, sweep): numba wraps it
-        from drake_prioctl.run import caused_by_interrupt
-
-        if not caused_by_interrupt(e):
+    except (KeyboardInterrupt, SystemError) as e:  # Ctrl-C: the outputs written so far are kept
+        if not caused_by_interrupt(e):  # a SystemError of its own, not a wrapped Ctrl-C
             raise
         print("\ndrake-prioctl: interrupted", file=sys.stderr)
         return 130

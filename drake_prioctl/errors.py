@@ -38,3 +38,15 @@ class SimulationDiverged(PrioctlError):
         self.metrics = metrics
         self.log = log
         super().__init__(f"simulation diverged at t = {self.t:.4f} s: {reason}")
+
+
+def caused_by_interrupt(error: BaseException) -> bool:
+    """Whether a KeyboardInterrupt lies in `error`'s chain of causes: numba re-raises a Ctrl-C
+    that arrives inside a compiled kernel as a SystemError caused by it."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False

@@ -18,7 +18,7 @@ from pydrake.systems.framework import EventStatus
 from drake_prioctl.builder import BuiltScenario, build_scenario
 from drake_prioctl.conditioning import well_conditioned_errors
 from drake_prioctl.disturbance import model_disturbance, split_residual_error
-from drake_prioctl.errors import ConfigError, SimulationDiverged
+from drake_prioctl.errors import ConfigError, SimulationDiverged, caused_by_interrupt
 from drake_prioctl.robot_errors import friction_arrays, per_joint
 from drake_prioctl.scenarios import Scenario, resolved
 
@@ -690,9 +690,9 @@ def simulate(
         # RuntimeError; the monitor's own stop carries its reason.
         t_fail = simulator.get_context().get_time()
         failure = (t_fail, recorder.diverged or one_line(e), e)
-    except KeyboardInterrupt:  # a second Ctrl-C, or one outside the main thread's handler
-        interrupted = True
-    except SystemError as e:  # ... that arrived inside a compiled kernel, which wraps it
+    except (KeyboardInterrupt, SystemError) as e:
+        # A second Ctrl-C, or one outside the main thread's handler; inside a compiled kernel
+        # numba wraps it in a SystemError.
         if not caused_by_interrupt(e):
             raise
         interrupted = True
@@ -767,17 +767,6 @@ def _ctrl_c_ends_after_the_step(recorder: _Recorder):
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
-
-
-def caused_by_interrupt(error: BaseException) -> bool:
-    """Whether a KeyboardInterrupt lies in `error`'s chain of causes."""
-    seen = set()
-    while error is not None and id(error) not in seen:
-        if isinstance(error, KeyboardInterrupt):
-            return True
-        seen.add(id(error))
-        error = error.__cause__ or error.__context__
-    return False
 
 
 def _start_meshcat():

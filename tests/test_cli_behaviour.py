@@ -98,7 +98,7 @@ def test_ctrl_c_ends_the_run_after_the_step_and_restores_the_handler(tmp_path):
 
 def test_an_interrupt_wrapped_by_a_compiled_kernel_is_recognised():
     """numba re-raises a KeyboardInterrupt from inside a kernel as a SystemError caused by it."""
-    from drake_prioctl.run import caused_by_interrupt
+    from drake_prioctl.errors import caused_by_interrupt
 
     try:
         try:
