@@ -513,8 +513,9 @@ def add_limiter(
     Its base is the gravity–Coriolis compensation (plus the §5.4 fallback of `add_supervisor`,
     which reads the measured `state`), its shed-able terms the levels and then the null space;
     `effort` is the controller's `effort_limits`.
-    Its rate limit refers to the torque the plant applied over the last step, the plant's net
-    actuation. With `limits.enabled: false` the plain sum is the command.
+    Its rate limit refers to the last command sent toward the motors: the plant's net actuation
+    when the command reaches it directly, the limiter's own output when a delay line takes it.
+    With `limits.enabled: false` the plain sum is the command.
     """
     total = systems["torque_sum"]
     if not s.limits.enabled:
@@ -542,10 +543,14 @@ def add_limiter(
             term.GetOutputPort("generalized_force_commanded"),
             limiter.GetInputPort(f"term_{k + 1}_generalized_force_commanded"),
         )
-    builder.Connect(
-        plant.get_net_actuation_output_port(), limiter.GetInputPort("actuation_measured")
-    )
-    return limiter.GetOutputPort("generalized_force_commanded")
+    command = limiter.GetOutputPort("generalized_force_commanded")
+    # The rate box is centred on the last command sent. With a delay line that is the limiter's
+    # own output, which the line samples in the same update; the plant's actuation would be the
+    # command of k ticks before, and a box around a stale torque clips every tick and, fed back
+    # through the delay, sustains a limit cycle (TorqueLimiter's docstring).
+    sent = command if s.sensing.command_delay_ticks > 0 else plant.get_net_actuation_output_port()
+    builder.Connect(sent, limiter.GetInputPort("torque_sent"))
+    return command
 
 
 def sensing_is_ideal(s: Scenario) -> bool:

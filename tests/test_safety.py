@@ -233,7 +233,7 @@ def test_limiter_ports_and_first_tick_rate():
             "term_1_generalized_force_commanded",
             "term_2_generalized_force_commanded",
             "task_weight_commanded",
-            "actuation_measured",
+            "torque_sent",
         ],
         ["generalized_force_commanded", "generalized_force_desired", "limiting_estimated"],
     )
@@ -242,7 +242,7 @@ def test_limiter_ports_and_first_tick_rate():
     dut.GetInputPort("base_generalized_force_commanded").FixValue(ctx, gravity)
     dut.GetInputPort("term_1_generalized_force_commanded").FixValue(ctx, np.zeros(7))
     dut.GetInputPort("term_2_generalized_force_commanded").FixValue(ctx, np.zeros(7))
-    dut.GetInputPort("actuation_measured").FixValue(ctx, gravity)
+    dut.GetInputPort("torque_sent").FixValue(ctx, gravity)
     out = dut.GetOutputPort("generalized_force_commanded")
     np.testing.assert_allclose(out.Eval(ctx), gravity)
     ctx.SetDiscreteState(dut.EvalUniquePeriodicDiscreteUpdate(ctx).value())

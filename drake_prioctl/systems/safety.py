@@ -92,11 +92,25 @@ class TorqueLimiter(LeafSystem):
 
     The demand is τ_d = base + Σ_k w_k term_k with w_k = `task_weight_commanded` (1 when not
     connected; the safety supervisor lowers it in its fallback); `limit_torque` brings it within
-    [max(−τ_max, τ_prev − ρ h), min(τ_max, τ_prev + ρ h)], where τ_prev is the torque the plant
-    applied over the last step (`actuation_measured`, kept in the discrete state by the periodic
-    update; the output does not feed through it) and ρ the rate limit. The first tick has no
-    τ_prev: the rate limit starts from the first tick's command, so holding gravity at t = 0 is
-    not clipped.
+    [max(−τ_max, τ_prev − ρ h), min(τ_max, τ_prev + ρ h)], where τ_prev is the last command sent
+    toward the motors (`torque_sent`, kept in the discrete state by the periodic update; the
+    output does not feed through it) and ρ the rate limit. The first tick has no τ_prev: the
+    rate limit starts from the first tick's command, so holding gravity at t = 0 is not clipped.
+
+    Why τ_prev is the command sent and not the torque the motors apply: a rate limit bounds the
+    change between two consecutive commands, and only the sender knows the last one. Between
+    controller and motors there are k ticks of delay (one on every real robot); the torque
+    applied over the step just taken is the command of k ticks before. A box centred on it is
+    centred on where the arm was told to be k ticks ago: once the demand moves faster than ρ,
+    every tick is clipped against a stale centre, the applied torque lags the demand by a
+    growing amount, and that lag, fed back through the arm and the delay, is a phase lag the
+    tasks' loop cannot absorb — a limit cycle of the whole arm at about the tasks' bandwidth,
+    with torques well inside the effort limits, so nothing else sees it. Centred on the last
+    command sent, the box clips only while the demand itself moves faster than ρ, and a loop
+    that is stable without the limit stays stable with it (tests/test_rate_limit.py sweeps
+    gains and delays). The builder connects `torque_sent` to the plant's net actuation when the
+    command reaches the plant directly, and to the limiter's own output when a delay line takes
+    it (the line samples that output in the same update).
 
     .. pydrake_system::
 
@@ -107,7 +121,7 @@ class TorqueLimiter(LeafSystem):
         - ...
         - term_m_generalized_force_commanded
         - task_weight_commanded
-        - actuation_measured
+        - torque_sent
         output_ports:
         - generalized_force_commanded
         - generalized_force_desired
@@ -149,7 +163,7 @@ class TorqueLimiter(LeafSystem):
             for k in range(int(num_terms))
         ]
         self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
-        self._applied = self.DeclareVectorInputPort("actuation_measured", n)
+        self._sent = self.DeclareVectorInputPort("torque_sent", n)
         # [τ_prev (nv), started (1)]
         self._previous = self.DeclareDiscreteState(n + 1)
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
@@ -221,7 +235,7 @@ class TorqueLimiter(LeafSystem):
     def _update(self, context: Context, discrete_state) -> None:
         # The framework hands over a copy of the current state: only τ_prev and `started` change.
         previous = discrete_state.get_mutable_value(self._previous)
-        previous[self._tau_slot] = self._applied.Eval(context)
+        previous[self._tau_slot] = self._sent.Eval(context)
         previous[-1] = 1.0
 
 
