@@ -40,6 +40,7 @@ from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, T
 from drake_prioctl.systems.sensing import JitteredDelay, JointSensing, low_pass_filter
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 from drake_prioctl.systems.tare import ResidualTare
+from drake_prioctl.systems.watchdog import LoopWatchdog
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
 
@@ -410,6 +411,50 @@ def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
     return np.broadcast_to(effort, (n,)).copy()
 
 
+def velocity_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
+    """|q̇| limit per joint [rad/s], (nv,): `limits.velocity`, or the model's velocity limits."""
+    n = plant.num_velocities()
+    v = np.asarray(s.limits.velocity or plant.GetVelocityUpperLimits(), dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise ConfigError("limits.velocity", [], "finite limits: the model has none; set them")
+    return np.broadcast_to(v, (n,)).copy()
+
+
+def add_watchdog(builder, state: OutputPort, s: Scenario, systems: dict, limiter, supervisor):
+    """The LoopWatchdog ("watchdog") that hands the tasks to the supervisor's latched fallback
+    when the loop goes wrong without a push; it watches level 1's position and orientation
+    rows."""
+    level = systems["level_1"]
+    rows = np.concatenate([np.full(task.dim, task.units in ("m", "rad")) for task in level.tasks])
+    sup = s.safety
+    watchdog = builder.AddNamedSystem(
+        "watchdog",
+        LoopWatchdog(
+            velocity_limits=velocity_limits(systems["model_plant"], s),
+            num_terms=len(s.levels) + 1,
+            error_rows=rows,
+            limited_time=sup.limited_time,
+            velocity_fraction=sup.velocity_fraction,
+            error_bound=sup.error_bound,
+            time_step=s.time_step,
+        ),
+    )
+    systems["watchdog"] = watchdog
+    builder.Connect(state, watchdog.GetInputPort("state_estimated"))
+    builder.Connect(
+        limiter.GetOutputPort("limiting_estimated"), watchdog.GetInputPort("limiting_estimated")
+    )
+    builder.Connect(
+        supervisor.GetOutputPort("task_weight_commanded"),
+        watchdog.GetInputPort("task_weight_commanded"),
+    )
+    builder.Connect(level.GetOutputPort("task_error"), watchdog.GetInputPort("task_error"))
+    builder.Connect(
+        watchdog.GetOutputPort("loop_fault_estimated"),
+        supervisor.GetInputPort("loop_fault_estimated"),
+    )
+
+
 def singular_start(s: Scenario, systems: dict) -> dict:
     """The supervisor's start: toward q_d in joint space when a task level is singular at
     q_initial (relative σ below `hierarchy.singular_start`), else nothing (see SafetySupervisor)."""
@@ -453,6 +498,8 @@ def add_supervisor(builder, state: OutputPort, s: Scenario, systems: dict, effor
         supervisor.GetOutputPort("task_weight_commanded"),
         limiter.GetInputPort("task_weight_commanded"),
     )
+    if sup.watch_loop:
+        add_watchdog(builder, state, s, systems, limiter, supervisor)
     base = builder.AddNamedSystem("base_sum", Adder(2, n))
     systems["base_sum"] = base
     builder.Connect(

@@ -21,6 +21,7 @@ from drake_prioctl.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.errors import ConfigError, SimulationDiverged, caused_by_interrupt
 from drake_prioctl.robot_errors import friction_arrays, per_joint
 from drake_prioctl.scenarios import Scenario, resolved
+from drake_prioctl.systems.watchdog import REASONS
 
 
 def one_line(error: BaseException, limit: int = 200) -> str:
@@ -533,6 +534,27 @@ def well_conditioned_metrics(
     return out
 
 
+def engagement_event(state: np.ndarray) -> dict:
+    """The event of one engagement from the supervisor's `safety_state_estimated` row [mode,
+    β, time, joint, value, reason]: the residual's fallback ("engage"), the approach from a
+    singular start, or a latched loop fault of the watchdog, with its reason."""
+    mode, joint = state[0], int(state[3])
+    if mode > 2.5:  # LOOP_FAULT
+        reason = REASONS[float(state[5])]
+        event = {"t": float(state[2]), "kind": "loop_fault", "reason": reason}
+        if reason == "joint_velocity":
+            event["joint"] = joint + 1
+        event["value"] = float(state[4])
+        return event
+    start = mode > 1.5  # the approach from a singular start (SafetySupervisor)
+    return {
+        "t": float(state[2]),
+        "kind": "singular_start" if start else "engage",
+        "joint": None if start else joint + 1,
+        "value": float(state[4]),
+    }
+
+
 def safety_metrics(
     built: BuiltScenario, log: dict[str, np.ndarray], singularity_events: list[dict] | None = None
 ) -> dict:
@@ -579,16 +601,7 @@ def safety_metrics(
         fallback_s = float(np.count_nonzero(mode) * h)
         ratio = np.abs(log["r"]) / effort
         for a, b in intervals_of(mode):
-            joint = int(state[a, 3])
-            start = state[a, 0] > 1.5  # the approach from a singular start (SafetySupervisor)
-            safety_events.append(
-                {
-                    "t": float(state[a, 2]),
-                    "kind": "singular_start" if start else "engage",
-                    "joint": None if start else joint + 1,
-                    "value": float(state[a, 4]),
-                }
-            )
+            safety_events.append(engagement_event(state[a]))
             if b + 1 < t.size:
                 j = int(np.argmax(ratio[b + 1]))
                 safety_events.append(

@@ -229,6 +229,8 @@ class LimitsConfig:
             task (layer 2), so that a joint the tasks drive toward its limit stops before the
             plant's joint-limit constraint engages; 0 turns it off.
         guard_torque: the guard's torque at the limit, as a fraction of the joint's effort limit.
+        velocity: the joint velocity limits [rad/s] the loop watchdog holds the arm to, one
+            value or one per joint; empty: the model's (the SDF's <velocity>).
     """
 
     enabled: bool = True
@@ -244,6 +246,7 @@ class LimitsConfig:
     joint_damping: float = 10.0
     guard_margin: float = 0.25
     guard_torque: float = 1.0
+    velocity: list[float] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -258,6 +261,14 @@ class SafetyConfig:
         blend: duration of the smooth hand-over, both ways [s].
         stiffness: K of the fallback's joint impedance [Nm/rad], one value or one per joint.
         damping: B of the fallback [Nm s/rad].
+        watch_loop: also hand over, for good, when the loop itself goes wrong without a large
+            residual (systems/watchdog.py): on by default.
+        limited_time: ... when the torque limiter has been active for this much more time than
+            it has been idle [s] (sustained limiting),
+        velocity_fraction: ... when a joint passes this fraction of its velocity limit
+            (`limits.velocity`),
+        error_bound: ... or when level 1's position and orientation error passes this bound
+            after the level has held its target [m, and ε ≈ half the angle].
     """
 
     enabled: bool = True
@@ -267,6 +278,10 @@ class SafetyConfig:
     blend: float = 0.05
     stiffness: list[float] = dataclasses.field(default_factory=lambda: [150.0])
     damping: float = 15.0
+    watch_loop: bool = True
+    limited_time: float = 0.3
+    velocity_fraction: float = 1.0
+    error_bound: float = 0.02
 
 
 @dataclasses.dataclass
@@ -552,6 +567,13 @@ def _check_safety(s: Scenario, n: int) -> None:
     K = np.asarray(sup.stiffness, dtype=float)
     if K.size not in (1, n) or not np.all(np.isfinite(K)) or np.any(K < 0):
         raise ConfigError("safety.stiffness", sup.stiffness, f"one or {n} numbers >= 0 [Nm/rad]")
+    for name, unit in (("limited_time", "[s]"), ("velocity_fraction", ""), ("error_bound", "")):
+        value = getattr(sup, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"safety.{name}", value, f"a positive number {unit}".rstrip())
+    v = np.asarray(lim.velocity, dtype=float)
+    if v.size not in (0, 1, n) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ConfigError("limits.velocity", lim.velocity, f"one or {n} positive numbers [rad/s]")
 
 
 def _check_sensing(s: Scenario) -> None:

@@ -157,7 +157,7 @@ def test_supervise_engages_at_once_and_releases_after_the_dwell():
     """The fallback engages at the tick a joint passes the threshold, holding q; β ramps in
     over the blend; it is released only after the dwell below the release threshold."""
     n, h = 7, 1e-3
-    m = np.zeros(6 + n)
+    m = np.zeros(7 + n)
     q = np.linspace(0.1, 0.7, n)
     quiet = np.full(n, 0.01)
     loud = quiet.copy()
@@ -167,14 +167,14 @@ def test_supervise_engages_at_once_and_releases_after_the_dwell():
     assert m[0] == 0.0 and m[1] == 0.0
     m = supervise(m, q, loud, loud * 100, 0.001, **args)
     assert m[0] == 1.0 and m[4] == 3 and m[5] == pytest.approx(30.0) and m[3] == 0.001
-    np.testing.assert_allclose(m[6:], q)
+    np.testing.assert_allclose(m[7:], q)
     assert m[1] == pytest.approx(0.2)  # 1 ms of a 5 ms blend
     t = 0.001
     for _ in range(19):
         t += h
         m = supervise(m, q + 1.0, quiet, quiet, t, **args)
     assert m[0] == 1.0 and m[1] == 1.0
-    np.testing.assert_allclose(m[6:], q)  # the hold does not follow the arm
+    np.testing.assert_allclose(m[7:], q)  # the hold does not follow the arm
     m = supervise(m, q, quiet, quiet, t + h, **args)
     assert m[0] == 0.0 and m[1] == pytest.approx(0.8)
 
@@ -270,7 +270,7 @@ def test_supervisor_ports_and_fallback_torque():
         time_step=1e-3,
     )
     assert _ports(dut) == (
-        ["state_estimated", "external_generalized_force_estimated"],
+        ["state_estimated", "external_generalized_force_estimated", "loop_fault_estimated"],
         ["task_weight_commanded", "generalized_force_commanded", "safety_state_estimated"],
     )
     ctx = dut.CreateDefaultContext()

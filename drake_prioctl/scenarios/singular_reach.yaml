@@ -44,3 +44,7 @@ environment:
     size: [1.6, 1.2, 0.05]
     position: [-0.3, 0.0, -0.025]
     hydroelastic: rigid
+limits:
+  # Near the stretched arm the joint speeds grow as 1/σ: at the default 0.5 m/s the wrist joint
+  # passed its velocity limit, which the loop watchdog treats as a fault.
+  task_velocity: 0.2

@@ -239,11 +239,12 @@ class TorqueLimiter(LeafSystem):
         previous[-1] = 1.0
 
 
-# The supervisor's discrete state, by slot: mode (0 tasks, 1 fallback), β (blend, 0 → 1),
-# calm time [s], then the last engagement: time, joint, value; then q_hold (nv).
-_MODE, _BLEND, _CALM, _T, _JOINT, _VALUE, _HOLD = range(7)
-#: The supervisor's modes: the tasks run, the §5.4 fallback, the approach from a singular start.
-TASKS, FALLBACK, APPROACH = 0.0, 1.0, 2.0
+# The supervisor's discrete state, by slot: mode, β (blend, 0 → 1), calm time [s], then the last
+# engagement: time, joint, value, reason; then q_hold (nv).
+_MODE, _BLEND, _CALM, _T, _JOINT, _VALUE, _REASON, _HOLD = range(8)
+#: The supervisor's modes: the tasks run, the §5.4 fallback, the approach from a singular start,
+#: and the latched fallback after a loop fault (systems/watchdog.py).
+TASKS, FALLBACK, APPROACH, LOOP_FAULT = 0.0, 1.0, 2.0, 3.0
 
 
 def supervise(
@@ -258,6 +259,7 @@ def supervise(
     dwell: float,
     blend: float,
     approach_tolerance: float = 0.1,
+    fault: np.ndarray | None = None,
 ) -> np.ndarray:
     """One tick of the §5.4 supervisor: the next discrete state from this one (pure).
 
@@ -270,11 +272,22 @@ def supervise(
     toward the held q_d instead of a q where it engaged, left once every joint is within
     `approach_tolerance` [rad] of it and the estimate has been calm for `dwell`; a push past
     `engage` during it switches to the ordinary fallback.
+
+    Mode LOOP_FAULT (3) follows a latched `fault` of the loop watchdog ([faulted, time, reason,
+    index, value], systems/watchdog.py): the same joint impedance, holding q of this tick, and
+    never left — neither a residual nor a calm spell hands the tasks back.
     """
     m = memory.copy()
     j = int(np.argmax(ratio))
-    if m[_MODE] != FALLBACK and ratio[j] > engage:
+    if m[_MODE] == LOOP_FAULT:
+        pass
+    elif fault is not None and fault[0] > 0.5:
+        m[_MODE], m[_CALM], m[_T] = LOOP_FAULT, 0.0, fault[1]
+        m[_JOINT], m[_VALUE], m[_REASON] = fault[3], fault[4], fault[2]
+        m[_HOLD:] = q
+    elif m[_MODE] != FALLBACK and ratio[j] > engage:
         m[_MODE], m[_CALM], m[_T], m[_JOINT], m[_VALUE] = FALLBACK, 0.0, t, j, residual[j]
+        m[_REASON] = 0.0
         m[_HOLD:] = q
     elif m[_MODE] != TASKS:  # FALLBACK, or the APPROACH from a singular start
         m[_CALM] = m[_CALM] + h if float(ratio.max()) < release else 0.0
@@ -325,12 +338,15 @@ class SafetySupervisor(LeafSystem):
         input_ports:
         - state_estimated
         - external_generalized_force_estimated
+        - loop_fault_estimated
         output_ports:
         - task_weight_commanded
         - generalized_force_commanded
         - safety_state_estimated
 
-    `safety_state_estimated` is [mode, β, time, joint, value] of the last engagement.
+    `safety_state_estimated` is [mode, β, time, joint, value, reason] of the last engagement
+    (reason: 0 the residual, else the watchdog's reason code). `loop_fault_estimated` is the
+    `LoopWatchdog`'s output; unconnected, no loop fault is ever seen.
 
     A singular start (`start_toward`, given by the builder when a task level is singular at
     q_initial): the tasks cannot choose a branch there — the healthy directions of a stretched
@@ -403,10 +419,11 @@ class SafetySupervisor(LeafSystem):
         self.effort = self._effort
         self._engage = float(engage)
         self._zeros = np.zeros(n)  # the torque while the tasks run (SetFromVector copies it)
-        self._reported = np.array([_MODE, _BLEND, _T, _JOINT, _VALUE])
+        self._reported = np.array([_MODE, _BLEND, _T, _JOINT, _VALUE, _REASON])
         self._compiled = safety_kernel.available()
         self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
         self._residual = self.DeclareVectorInputPort("external_generalized_force_estimated", n)
+        self._fault = self.DeclareVectorInputPort("loop_fault_estimated", 5)
         initial = np.zeros(_HOLD + n)
         if start_toward is not None:  # a singular start: approach q_d in joint space first
             initial[_MODE], initial[_BLEND], initial[_JOINT] = APPROACH, 1.0, -1.0
@@ -425,7 +442,7 @@ class SafetySupervisor(LeafSystem):
             prerequisites_of_calc=memory_ticket | {self.input_port_ticket(self._state.get_index())},
         )
         self.DeclareVectorOutputPort(
-            "safety_state_estimated", 5, self._calc_state, prerequisites_of_calc=memory_ticket
+            "safety_state_estimated", 6, self._calc_state, prerequisites_of_calc=memory_ticket
         )
 
     def _memory_value(self, context: Context) -> np.ndarray:
@@ -443,7 +460,7 @@ class SafetySupervisor(LeafSystem):
         x = self._state.Eval(context)
         q, v = x[:n], x[n:]
         error = m[_HOLD:] - q
-        if m[_MODE] > 1.5:  # APPROACH: a saturated spring, so the arm does not swing past q_d
+        if m[_MODE] == APPROACH:  # a saturated spring, so the arm does not swing past q_d
             error = np.clip(error, -self._approach_step, self._approach_step)
         output.SetFromVector(m[_BLEND] * (self._K * error - self._B * v))
 
@@ -453,7 +470,10 @@ class SafetySupervisor(LeafSystem):
     def _update(self, context: Context, discrete_state) -> None:
         r = self._residual.Eval(context)
         memory = self._memory_value(context)
-        if self._compiled:
+        fault = self._fault.Eval(context) if self._fault.HasValue(context) else None
+        if fault is not None and fault[0] > 0.5 and memory[_MODE] != LOOP_FAULT:
+            quiet = False  # a new loop fault: `supervise` takes it, whatever the residual says
+        elif self._compiled:
             quiet = safety_kernel.supervisor_quiet(r, self._effort, memory, self._engage)
         else:
             quiet = memory[_MODE] == TASKS and memory[_BLEND] <= 0.0
@@ -476,6 +496,7 @@ class SafetySupervisor(LeafSystem):
             context.get_time(),
             self._h,
             **self._args,
+            fault=fault,
         )
         discrete_state.set_value(self._memory, memory)
 

@@ -1,0 +1,177 @@
+"""The loop watchdog: a controller loop that has gone wrong without a large external torque.
+
+The §5.4 supervisor watches the observer's residual, which a person's push raises. A loop can
+also fail with no push at all — gains too stiff for the sampled loop and its delay, a limit that
+the demand keeps running into — and then the residual stays small while the arm swings. The
+watchdog sees such a loop by three signs, each of which a healthy run never shows:
+
+- **sustained limiting**: the torque limiter shedding or clipping on most ticks. A leaky
+  counter rises by h on a limited tick and falls by h on a free one; it passes `limited_time`
+  only after that much more limited than free time (all ticks limited: `limited_time` s);
+  isolated clipped ticks, such as encoder noise causes, keep it near zero;
+- **joint velocity**: |q̇_j| beyond `velocity_fraction` of the model's velocity limit;
+- **task error**: level 1's error (its position and orientation rows, in m and in ε ≈ half
+  the angle) beyond `error_bound` once the level has held its target: within SETTLE_BAND for
+  SETTLE_TIME while the tasks ran. Nothing may disturb level 1, and the observer cancels what
+  pushes it, so a settled level 1 stays near its target, even in a push. Before it settles —
+  an approach, a re-approach after the fallback that overshoots its target — its error is not
+  judged: that is the transient of a healthy loop. Lower levels are not watched, since they
+  may legitimately lose their targets to the levels above (Remark 3, a singular level).
+
+None of them counts while the supervisor has the tasks weighted down (its fallback or its
+approach from a singular start): the minima follow the errors then. The first sign latches a
+fault, which the supervisor turns into its joint impedance for good (`SafetySupervisor`, mode
+LOOP_FAULT): a loop that failed once would fail again if the tasks came back with the same
+gains.
+"""
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+#: The reasons of a fault, as reported in `loop_fault_estimated`.
+REASONS = {1.0: "sustained_limiting", 2.0: "joint_velocity", 3.0: "task_error"}
+LIMITING, VELOCITY, TASK_ERROR = 1.0, 2.0, 3.0
+
+#: Level 1 has settled once its error has stayed within SETTLE_BAND [m, ε] for SETTLE_TIME [s].
+SETTLE_BAND, SETTLE_TIME = 1e-3, 0.1
+
+# The watchdog's discrete state, by slot: the leaky counter [s], then the fault [faulted, time,
+# reason, index (the joint, 0-based, or −1), value], then how long level 1 has been within the
+# settle band [s] (SETTLE_TIME or more: settled, kept until the tasks are weighted down).
+_COUNTER, _FAULTED, _T, _REASON, _INDEX, _VALUE, _SETTLED = range(7)
+_FAULT = slice(_FAULTED, _SETTLED)
+
+
+def watch(
+    memory: np.ndarray,
+    *,
+    limited: bool,
+    v: np.ndarray,
+    v_max: np.ndarray,
+    error: float,
+    tasks_run: bool,
+    t: float,
+    h: float,
+    limited_time: float,
+    velocity_fraction: float,
+    error_bound: float,
+) -> np.ndarray:
+    """One tick of the watchdog: the next discrete state from this one (pure).
+
+    `error` is the norm of level 1's watched rows, `v` (nv,) the measured joint velocities and
+    `v_max` (nv,) their limits. A latched fault is kept as it is.
+    """
+    m = memory.copy()
+    if m[_FAULTED] > 0.5:
+        return m
+    if not tasks_run:
+        m[_COUNTER], m[_SETTLED] = 0.0, 0.0
+        return m
+    m[_COUNTER] = max(0.0, m[_COUNTER] + (h if limited else -h))
+    settled = m[_SETTLED] >= SETTLE_TIME - 1e-12
+    if not settled:
+        m[_SETTLED] = m[_SETTLED] + h if error <= SETTLE_BAND else 0.0
+    speed = np.abs(v) / v_max
+    if m[_COUNTER] >= limited_time - 1e-12:
+        m[_FAULT] = [1.0, t, LIMITING, -1.0, m[_COUNTER]]
+    elif speed.size and speed.max() > velocity_fraction:
+        j = int(np.argmax(speed))
+        m[_FAULT] = [1.0, t, VELOCITY, j, v[j]]
+    elif settled and error > error_bound:
+        m[_FAULT] = [1.0, t, TASK_ERROR, -1.0, error]
+    return m
+
+
+def initial_memory() -> np.ndarray:
+    """No fault, an empty counter, level 1 not settled yet."""
+    return np.zeros(_SETTLED + 1)
+
+
+class LoopWatchdog(LeafSystem):
+    """Watches the controller's own loop for the signs of a failure without a push (see the
+    module docstring) and latches a fault.
+
+    .. pydrake_system::
+
+        name: LoopWatchdog
+        input_ports:
+        - state_estimated
+        - limiting_estimated
+        - task_weight_commanded
+        - task_error
+        output_ports:
+        - loop_fault_estimated
+
+    `loop_fault_estimated` is [faulted, time, reason, index, value]: reason 1 sustained limiting
+    (value: the counter [s]), 2 joint velocity (index: the joint, 0-based, value: q̇ [rad/s]),
+    3 level 1's task error (value: its norm); index is −1 where no joint applies. `task_error`
+    is level 1's `task_error`.
+
+    Args:
+        velocity_limits: the model's joint velocity limits [rad/s], (nv,).
+        num_terms: the limiter's shed-able terms (its `limiting_estimated` has one more).
+        error_rows: a bool mask of level 1's `task_error` rows to watch (its position and
+            orientation rows).
+        limited_time, velocity_fraction, error_bound: the thresholds (module docstring).
+        time_step: the controller period [s].
+    """
+
+    def __init__(
+        self,
+        *,
+        velocity_limits,
+        num_terms: int,
+        error_rows,
+        limited_time: float,
+        velocity_fraction: float,
+        error_bound: float,
+        time_step: float,
+    ):
+        super().__init__()
+        self._v_max = np.asarray(velocity_limits, dtype=float).copy()
+        n = self._v_max.size
+        self._rows = np.asarray(error_rows, dtype=bool)
+        self._h = float(time_step)
+        self._args = dict(
+            limited_time=float(limited_time),
+            velocity_fraction=float(velocity_fraction),
+            error_bound=float(error_bound),
+        )
+        self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
+        self._limiting = self.DeclareVectorInputPort("limiting_estimated", int(num_terms) + 1)
+        self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
+        self._error = self.DeclareVectorInputPort("task_error", self._rows.size)
+        self._memory = self.DeclareDiscreteState(initial_memory())
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "loop_fault_estimated",
+            _SETTLED - _FAULTED,
+            self._calc_fault,
+            prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
+        )
+
+    def _calc_fault(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state().value(self._memory)[_FAULT])
+
+    def _update(self, context: Context, discrete_state) -> None:
+        memory = context.get_discrete_state().value(self._memory)
+        if memory[_FAULTED] > 0.5:  # latched: nothing changes any more
+            return
+        limiting = self._limiting.Eval(context)
+        # [α_1 … α_m, clipped]: a term scaled below 1, or the final per-joint clip.
+        limited = bool(np.any(limiting[:-1] < 1.0) or limiting[-1] > 0.0)
+        x = self._state.Eval(context)
+        error = float(np.linalg.norm(self._error.Eval(context)[self._rows]))
+        weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
+        after = watch(
+            memory,
+            limited=limited,
+            v=x[self._v_max.size :],
+            v_max=self._v_max,
+            error=error,
+            tasks_run=weight >= 1.0,
+            t=context.get_time(),
+            h=self._h,
+            **self._args,
+        )
+        discrete_state.set_value(self._memory, after)
