@@ -67,12 +67,12 @@ def test_joint_velocity_and_task_error_bound():
     m = initial_memory()
     for k in range(50):  # an approach: far, then through the target, then past it
         m = _tick(m, error=0.08 - 0.002 * k if k < 40 else 0.025)
-    for k in range(99):
+    for _ in range(99):
         m = _tick(m, error=0.0005)
     assert m[1] == 0.0
     m = _tick(m, error=0.03)  # not yet settled (99 ticks in the band): still no fault
     assert m[1] == 0.0 and m[6] == 0.0
-    for k in range(100):
+    for _ in range(100):
         m = _tick(m, error=0.0005)
     m = _tick(m, error=0.015)
     assert m[1] == 0.0
@@ -84,7 +84,7 @@ def test_watchdog_is_idle_while_the_tasks_are_weighted_down():
     """In the fallback nothing counts: the counter stays empty and level 1 must settle again
     once the tasks are back."""
     m = initial_memory()
-    for k in range(200):
+    for _ in range(200):
         m = _tick(m, error=0.0)
     assert m[6] >= 0.1
     for k in range(300):
