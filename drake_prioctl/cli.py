@@ -327,6 +327,9 @@ def cmd_sweep(args) -> int:
             f"{summary['points_per_minute']:.1f} points per minute on "
             f"{summary.get('workers', '?')} workers ({summary['wall_s']:.1f} s)"
         )
+    if "outcomes" in summary:
+        counts = summary["outcomes"]
+        print("outcomes: " + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
     print(f"wrote {args.out}/results.csv" + "".join(f", {m}" for m in summary["maps"]))
     return 0
 

@@ -1,10 +1,19 @@
 """Robustness sweeps on Dask: every combination of a grid of `--set` values, for each controller.
 
 A SWEEP.yaml names a scenario (shipped name or file), a `grid` mapping `--set` paths to lists of
-values, and optionally `controllers` and `duration`. Each combination and controller is one
+values, and optionally `controllers`, `duration` and `hold`. A grid key may join several paths
+with commas, whose values are then lists of one value per path, set together (a gain and its
+critical damping). Each combination and controller is one
 point, simulated on a Dask worker (`run_point`); the results go to DIR/results.csv, one row
 per point as it completes, and DIR/map_<task>.png draws the peak task error over the first two
 grid axes with more than one value, one panel per controller.
+
+`hold` ({level, after, tolerance, catch_within}) judges each point's outcome: "holds" when the
+level's error norm stays within `tolerance` from `after` seconds on; "caught" when it does not
+but the supervisor engaged (the §5.4 fallback or a loop fault) no later than `catch_within`
+seconds after the error first passed `tolerance`; "caught_late" when it engaged later; "fails"
+when it never did — the outcome a safe controller never has; "refused" when the scenario was
+refused before simulating.
 
 Resuming: rows of results.csv with status "ok" are skipped; rows with status "error" are run
 again (a lost worker looks like an error), and the file is rewritten with one row per point.
@@ -12,30 +21,28 @@ again (a lost worker looks like an error), and the file is rewritten with one ro
 
 import csv
 import itertools
-import json
 import math
 import os
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
 from drake_prioctl.baselines import CONTROLLERS
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, parse_path
 from drake_prioctl.scenarios import Scenario, load_scenario, resolved
+from drake_prioctl.sweep_maps import outcome_counts, value_text, write_maps, write_outcome_map
 
-SWEEP_KEYS = ("scenario", "grid", "controllers", "duration")
+SWEEP_KEYS = ("scenario", "grid", "controllers", "duration", "hold")
 FIXED_COLUMNS = ("controller", "status", "error")
+#: Columns after the task peaks when the sweep has `hold`.
+HOLD_COLUMNS = ("outcome", "peak_error_after", "onset_s", "engaged_s")
+HOLD_KEYS = {"level": 1, "after": 1.0, "tolerance": 1e-3, "catch_within": 0.1}
 #: Columns after the task peaks: the worker's time for the point and its simulation's.
 TIME_COLUMNS = ("point_wall_s", "simulation_wall_s")
-_KIND_UNITS = {"position": "m", "orientation": "rad", "force": "N"}
-
-
-def value_text(value) -> str:
-    """A grid value as one CSV cell: `[0, 10, 0]`, `lwr_4_link`, `20.0`."""
-    return value if isinstance(value, str) else json.dumps(value)
 
 
 class Sweep:
@@ -48,11 +55,14 @@ class Sweep:
         duration: simulated time of each point [s]; None keeps the scenario's.
     """
 
-    def __init__(self, *, scenario: Scenario, grid: dict, controllers: list[str], duration):
+    def __init__(
+        self, *, scenario: Scenario, grid: dict, controllers: list[str], duration, hold=None
+    ):
         self.scenario = scenario
         self.grid = grid
         self.controllers = controllers
         self.duration = duration
+        self.hold = hold
         self.paths = list(grid)
         #: Each task's kind, by name, in level order.
         self.kinds = {t.name: t.kind for level in resolved(scenario).levels for t in level.tasks}
@@ -60,7 +70,8 @@ class Sweep:
 
     def columns(self) -> list[str]:
         peaks = [f"{name}.peak_error_during_pushes" for name in self.tasks]
-        return [*self.paths, *FIXED_COLUMNS, *peaks, *TIME_COLUMNS]
+        judged = HOLD_COLUMNS if self.hold else ()
+        return [*self.paths, *FIXED_COLUMNS, *peaks, *judged, *TIME_COLUMNS]
 
     def points(self) -> list[tuple[tuple, str]]:
         """Every (combination of grid values, controller)."""
@@ -69,6 +80,42 @@ class Sweep:
 
     def key(self, combo, controller: str) -> tuple[str, ...]:
         return (*(value_text(v) for v in combo), controller)
+
+
+def grid_paths(key: str) -> list[str]:
+    """The `--set` paths of a grid key: one, or several joined by commas."""
+    return [p.strip() for p in key.split(",")]
+
+
+def assignments_of(paths: list[str], combo) -> list[list]:
+    """The `--set` assignments of one combination: a joined key sets each of its paths."""
+    out = []
+    for key, value in zip(paths, combo, strict=True):
+        parts = grid_paths(key)
+        out += (
+            [[key, value]] if len(parts) == 1 else [list(a) for a in zip(parts, value, strict=True)]
+        )
+    return out
+
+
+def judge(
+    t, error, events: list[dict], *, level: int, after: float, tolerance: float, catch_within
+) -> dict:
+    """A point's outcome under `hold` (module docstring) from the time `t` (k,), the level's
+    error norm `error` (k,) and the run's safety events."""
+    late = t >= after
+    peak = float(error[late].max()) if late.any() else 0.0
+    over = np.flatnonzero(error > tolerance)
+    onset = float(t[over[0]]) if over.size else None
+    engaged = [e["t"] for e in events if e["kind"] in ("engage", "loop_fault")]
+    first = min(engaged) if engaged else None
+    if peak <= tolerance:
+        outcome = "holds"
+    elif first is None:
+        outcome = "fails"
+    else:
+        outcome = "caught" if first <= (onset or 0.0) + catch_within + 1e-9 else "caught_late"
+    return {"outcome": outcome, "peak_error_after": peak, "onset_s": onset, "engaged_s": first}
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -95,9 +142,14 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(grid, dict) or not grid:
         raise ConfigError("grid", grid, "a mapping from --set paths to lists of values")
     for p, values in grid.items():
-        parse_path(str(p))
+        parts = grid_paths(str(p))
+        for part in parts:
+            parse_path(part)
         if not isinstance(values, list) or not values:
             raise ConfigError(f"grid[{p!r}]", values, "a non-empty list of values")
+        if len(parts) > 1 and any(not isinstance(v, list) or len(v) != len(parts) for v in values):
+            bad = next(v for v in values if not isinstance(v, list) or len(v) != len(parts))
+            raise ConfigError(f"grid[{p!r}]", bad, f"a list of {len(parts)} values, one per path")
     controllers = data.get("controllers", ["prioritized"])
     if (
         not isinstance(controllers, list)
@@ -111,20 +163,43 @@ def load_sweep(path: str | Path) -> Sweep:
         isinstance(duration, int | float) and math.isfinite(duration) and duration > 0
     ):
         raise ConfigError("duration", duration, "a positive time [s]")
+    hold = data.get("hold")
+    if hold is not None:
+        hold = _check_hold(hold, len(scenario.levels))
     return Sweep(
         scenario=scenario,
         grid={str(p): v for p, v in grid.items()},
         controllers=list(controllers),
         duration=None if duration is None else float(duration),
+        hold=hold,
     )
 
 
-def run_point(scenario_yaml: str, assignments: list, controller: str, duration) -> dict:
+def _check_hold(hold, num_levels: int) -> dict:
+    """`hold` with its defaults filled in, or a ConfigError naming the bad key."""
+    if not isinstance(hold, dict):
+        raise ConfigError("hold", hold, f"a mapping with keys {list(HOLD_KEYS)}")
+    unknown = sorted(set(hold) - set(HOLD_KEYS))
+    if unknown:
+        raise ConfigError(f"hold.{unknown[0]}", hold[unknown[0]], f"one of {list(HOLD_KEYS)}")
+    out = {**HOLD_KEYS, **hold}
+    if not isinstance(out["level"], int) or not 1 <= out["level"] <= num_levels:
+        raise ConfigError("hold.level", out["level"], f"a task level from 1 to {num_levels}")
+    for key in ("after", "tolerance", "catch_within"):
+        value = out[key]
+        if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+            raise ConfigError(f"hold.{key}", value, "a number >= 0")
+        out[key] = float(value)
+    return out
+
+
+def run_point(scenario_yaml: str, assignments: list, controller: str, duration, hold=None) -> dict:
     """One point on a worker: the scenario with the grid values set, simulated without output.
 
-    Returns {"status", "error", "tasks": {name: peak during pushes}, timings}; an exception of
-    any kind (an invalid value, a diverged run) is returned as status "error" with its message,
-    so the sweep goes on.
+    Returns {"status", "error", "tasks": {name: peak during pushes}, timings}, and with `hold`
+    its judged outcome (`judge`); an exception of any kind (an invalid value, a diverged run)
+    is returned as status "error" with its message, so the sweep goes on — a scenario refused
+    before simulating has the outcome "refused".
     """
     from drake_prioctl.run import simulate
 
@@ -132,18 +207,25 @@ def run_point(scenario_yaml: str, assignments: list, controller: str, duration) 
     try:
         scenario = yaml_load_typed(schema=Scenario, data=scenario_yaml)
         scenario = apply_overrides(scenario, [tuple(a) for a in assignments])
-        metrics, _ = simulate(
+        metrics, log = simulate(
             scenario, duration=duration, controller=controller, figures=False, replay=False
         )
     except Exception as e:  # recorded in results.csv; the sweep goes on
-        return _error_result(e, time.perf_counter() - t0)
-    return {
+        result = _error_result(e, time.perf_counter() - t0)
+        if hold and isinstance(e, ConfigError):
+            result["outcome"] = "refused"
+        return result
+    result = {
         "status": "ok",
         "error": "",
         "tasks": {t["name"]: t["peak_error_during_pushes"] for t in metrics["tasks"]},
         "point_wall_s": time.perf_counter() - t0,
         "simulation_wall_s": metrics["wall_s"],
     }
+    if hold:
+        error = np.linalg.norm(log[f"error_level_{hold['level']}"], axis=1)
+        result.update(judge(log["t"], error, metrics["safety"]["events"], **hold))
+    return result
 
 
 def _error_result(error: Exception, wall: float) -> dict:
@@ -155,6 +237,11 @@ def _error_result(error: Exception, wall: float) -> dict:
         "point_wall_s": wall,
         "simulation_wall_s": 0.0,
     }
+
+
+def _cell(value) -> str:
+    """A judged value as a CSV cell: empty for none."""
+    return "" if value is None else (value if isinstance(value, str) else f"{value:.6g}")
 
 
 def _warm_up() -> None:
@@ -279,9 +366,14 @@ def run_sweep(
             bar = ProgressBar(len(todo), stream)
             futures = {}
             for combo, controller in todo:
-                assignments = [[p, v] for p, v in zip(sweep.paths, combo, strict=True)]
                 future = client.submit(
-                    run_point, scenario_yaml, assignments, controller, sweep.duration, pure=False
+                    run_point,
+                    scenario_yaml,
+                    assignments_of(sweep.paths, combo),
+                    controller,
+                    sweep.duration,
+                    sweep.hold,
+                    pure=False,
                 )
                 futures[future] = (combo, controller)
             new_file = not path.is_file()
@@ -302,6 +394,8 @@ def run_sweep(
                     for name in sweep.tasks:
                         peak = result["tasks"].get(name)
                         row[f"{name}.peak_error_during_pushes"] = "" if peak is None else peak
+                    if sweep.hold:
+                        row.update({c: _cell(result.get(c)) for c in HOLD_COLUMNS})
                     row.update({c: f"{result[c]:.3f}" for c in TIME_COLUMNS})
                     writer.writerow(row)
                     f.flush()
@@ -324,81 +418,10 @@ def run_sweep(
     summary["wall_s"] = wall
     summary["points_per_minute"] = 60.0 * len(todo) / wall if wall > 0 else 0.0
     summary["maps"] = [str(p) for p in write_maps(sweep, list(rows.values()), out)]
+    if sweep.hold:
+        summary["outcomes"] = outcome_counts(list(rows.values()))
+        summary["maps"].append(str(write_outcome_map(sweep, list(rows.values()), out)))
     return summary
-
-
-def map_axes(sweep: Sweep) -> list[str]:
-    """The grid paths a map is drawn over: the first two with more than one value."""
-    return [p for p in sweep.paths if len(sweep.grid[p]) > 1][:2]
-
-
-def write_maps(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
-    """map_<task>.png: log10 of the peak error over two grid axes (the worst over any other
-    axis), one panel per controller; failed points are left blank."""
-    import numpy as np
-
-    from drake_prioctl.comparison import DISPLAY_UNITS
-    from drake_prioctl.figures import plt
-
-    axes = map_axes(sweep)
-    if not axes:
-        return []
-    if len(axes) == 1:
-        axes = [axes[0], None]
-    labels = [[value_text(v) for v in sweep.grid[a]] if a else [""] for a in axes]
-    written = []
-    for name in sweep.tasks:
-        scale, unit = DISPLAY_UNITS[_KIND_UNITS[sweep.kinds[name]]]
-        grids = {}
-        for c in sweep.controllers:
-            grid = np.full((len(labels[0]), len(labels[1])), np.nan)
-            for row in rows:
-                value = row.get(f"{name}.peak_error_during_pushes", "")
-                if row["controller"] != c or row["status"] != "ok" or value == "":
-                    continue
-                i = labels[0].index(row[axes[0]])
-                j = labels[1].index(row[axes[1]]) if axes[1] else 0
-                grid[i, j] = np.fmax(grid[i, j], float(value) * scale)
-            grids[c] = grid
-        finite = np.concatenate([g[np.isfinite(g) & (g > 0)] for g in grids.values()])
-        lo, hi = (np.log10(finite.min()), np.log10(finite.max())) if finite.size else (-3.0, 0.0)
-        fig, panels = plt.subplots(
-            1,
-            len(grids),
-            figsize=(
-                1.0 + 0.55 * len(labels[1]) * len(grids) + 1.5 * len(grids),
-                1.2 + 0.45 * len(labels[0]),
-            ),
-            squeeze=False,
-            layout="constrained",
-        )
-        for ax, (c, grid) in zip(panels[0], grids.items(), strict=True):
-            image = ax.imshow(
-                np.log10(np.where(grid > 0, grid, np.nan)),
-                vmin=lo,
-                vmax=hi,
-                cmap="viridis",
-                aspect="auto",
-            )
-            for (i, j), value in np.ndenumerate(grid):
-                if np.isfinite(value):
-                    bright = hi > lo and (np.log10(value) - lo) / (hi - lo) > 0.6
-                    colour = "k" if bright else "w"
-                    ax.text(
-                        j, i, f"{value:.2g}", ha="center", va="center", fontsize=6, color=colour
-                    )
-            ax.set_title(c, fontsize=9)
-            ax.set_yticks(range(len(labels[0])), labels[0], fontsize=7)
-            ax.set_xticks(range(len(labels[1])), labels[1], fontsize=6, rotation=60)
-            ax.set_ylabel(axes[0], fontsize=8)
-            ax.set_xlabel(axes[1] or "", fontsize=8)
-        fig.colorbar(image, ax=panels[0].tolist(), label=f"log10 peak error [{unit}]")
-        path = out / f"map_{name}.png"
-        fig.suptitle(f"{sweep.scenario.name}: {name}, peak error during the pushes")
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
-    return written
 
 
 __all__ = ["Sweep", "load_sweep", "make_client", "read_results", "run_point", "run_sweep"]

@@ -149,6 +149,13 @@ def test_external_scheduler_and_an_invalid_point(tmp_path, dask_processes):
         ("scenario: case3\ngrid: {observer.gain: [50]}\ncontrollers: [ocs]\n", "controllers"),
         ("scenario: case3\ngrid: {observer.gain: [50]}\nduration: -1\n", "duration"),
         ("scenario: case9\ngrid: {observer.gain: [50]}\n", "scenario"),
+        (
+            "scenario: case3\ngrid: {'observer.gain, observer.compensate': [[50, true], [50]]}\n",
+            "grid['observer.gain, observer.compensate']",
+        ),
+        ("scenario: case3\ngrid: {observer.gain: [50]}\nhold: {levle: 1}\n", "hold.levle"),
+        ("scenario: case3\ngrid: {observer.gain: [50]}\nhold: {level: 3}\n", "hold.level"),
+        ("scenario: case3\ngrid: {observer.gain: [50]}\nhold: {after: -1}\n", "hold.after"),
     ],
 )
 def test_bad_sweep_files(tmp_path, text, field):
@@ -158,3 +165,26 @@ def test_bad_sweep_files(tmp_path, text, field):
     with pytest.raises(ConfigError) as info:
         load_sweep(path)
     assert info.value.field == field
+
+
+def test_hold_sweep_judges_each_point(tmp_path):
+    """A sweep with `hold` and a joined gain key: each point's gains are set together, each
+    row has its outcome, and the outcome map is drawn."""
+    (tmp_path / "short_push.yaml").write_text(SCENARIO)
+    path = tmp_path / "sweep.yaml"
+    path.write_text(
+        "scenario: short_push.yaml\nduration: 0.3\n"
+        "hold: {level: 1, after: 0.1, tolerance: 0.001, catch_within: 0.1}\n"
+        "grid:\n  levels[0].tasks[0].kp, levels[0].tasks[0].kd:\n"
+        "    - [[900.0], [60.0]]\n    - [[1600.0], [80.0]]\n"
+    )
+    out = tmp_path / "out"
+    summary = run_sweep(load_sweep(path), out, workers=2)
+    assert summary["outcomes"] == {"holds": 2}
+    rows = _rows(out)
+    assert [r["levels[0].tasks[0].kp, levels[0].tasks[0].kd"] for r in rows] == [
+        "[[900.0], [60.0]]",
+        "[[1600.0], [80.0]]",
+    ]
+    assert all(r["outcome"] == "holds" and float(r["peak_error_after"]) < 1e-3 for r in rows)
+    assert (out / "map_outcome.png").is_file()
