@@ -122,3 +122,14 @@ def test_readme_links_stay_in_the_repository():
     for target in re.findall(r"\]\(([^)#]+)\)", text):
         if not target.startswith("http"):
             assert (ROOT / target).exists(), target
+
+
+def test_docs_links_resolve():
+    """Every relative link of the docs pages (images, other pages, the code) exists, read from
+    the page's own folder, and the README links every page."""
+    readme = (ROOT / "README.md").read_text()
+    for page in (ROOT / "docs").glob("*.md"):
+        for target in re.findall(r"\]\(([^)#]+)\)", page.read_text()):
+            if not target.startswith("http"):
+                assert (page.parent / target).exists(), f"{page.name}: {target}"
+        assert f"(docs/{page.name})" in readme, f"the README does not link docs/{page.name}"
