@@ -1,4 +1,4 @@
-# Robustness map of Case III (the README shows its map): one push, the first of case3.yaml
+# Robustness map of Case III (docs/sweeps.md shows its map): one push, the first of case3.yaml
 # (1.0-3.0 s, 0.2 s ramps), moved over links 2-7 at 0.1 m along each link frame's z, with
 # 5 magnitudes from 10 to 50 N in 2 directions (world +y, sideways, and world +x, forward),
 # for the prioritized controller-observer and Khatib's OSC. The runs end at 3 s, before

@@ -23,17 +23,16 @@ levels:
         frame: tool_tip
         axes: z
         target: [0.0, 0.0, -5.0]
-        # Against a stiff contact the force follows the torque within one 1 ms step, so eq 23's
-        # proportional term acts as a per-tick gain of about Lambda_z * K_fp on the force error
-        # (Lambda_z = 8.2 kg at q_d): 0.2 oscillated at the sample rate, 0.1 is clean. The
-        # approach speed is |f_d| K_fp / K_fd = 3.3 cm/s.
+        # Against a stiff contact the force follows the torque within one step, so eq 23's
+        # proportional term acts as a per-tick gain of about Lambda_z * K_fp on the force error:
+        # kp stays below the value that oscillates at the sample rate (docs/force_and_contact.md).
+        # The approach speed is |f_d| K_fp / K_fd.
         kp: [0.1]
         ki: [2.0]
         kd: [15.0]
-        # A clean first contact (issue 8): in contact the force loop is better damped
-        # (K_fd 15 -> 40 1/s) and the integral runs only within 1 N of f_d, so it does not wind
-        # up while the force first rises. The approach keeps its 3.3 cm/s. The first-contact
-        # peak falls from 9.9 N (98 % overshoot) to 5.25 N (5 %).
+        # A clean first contact: in contact the force loop is better damped (kd_contact) and the
+        # integral runs only within integral_band of f_d, so it does not wind up while the force
+        # first rises; the approach keeps its speed (docs/force_and_contact.md).
         kd_contact: [40.0]
         integral_band: 1.0
       - name: tip_xy
@@ -87,8 +86,8 @@ environment:
     size: [1.6, 1.2, 0.05]
     position: [-0.3, 0.0, -0.025]
     hydroelastic: rigid
-  # Soft foam panel: compliant hydroelastic (E = 5e5 Pa gives ~1.5 mm at 5 N under a 1 cm tip),
-  # top at z = 0.2439, 3 cm below the tip sphere at q_d.
+  # Soft foam panel: the compliant side of the contact (hydroelastic), top at z = 0.2439, 3 cm
+  # below the tip sphere at q_d.
   - name: panel
     size: [0.3, 0.3, 0.02]
     position: [-0.5378, 0.0, 0.2339]

@@ -1,4 +1,4 @@
-# The realistic twin of case1 (issue 8): the same tasks and pushes on a robot the model does not
+# The realistic twin of case1: the same tasks and pushes on a robot the model does not
 # match, read and driven as over FRI. `compare case1_real` runs it with and without the observer.
 # Case I of the paper (Section 5.1, Figs 5-8): hybrid force/position control on a soft panel.
 #   level 1: tool-tip force along z (f_d = -5 N: pressing down) + tip XY at x_d1 = [-0.5378, 0]
@@ -25,22 +25,20 @@ levels:
         frame: tool_tip
         axes: z
         target: [0.0, 0.0, -5.0]
-        # Against a stiff contact the force follows the torque within one 1 ms step, so eq 23's
-        # proportional term acts as a per-tick gain of about Lambda_z * K_fp on the force error
-        # (Lambda_z = 8.2 kg at q_d): 0.2 oscillated at the sample rate, 0.1 is clean. The
-        # approach speed is |f_d| K_fp / K_fd = 3.3 cm/s.
+        # Against a stiff contact the force follows the torque within one step, so eq 23's
+        # proportional term acts as a per-tick gain of about Lambda_z * K_fp on the force error:
+        # kp stays below the value that oscillates at the sample rate (docs/force_and_contact.md).
+        # The approach speed is |f_d| K_fp / K_fd.
         kp: [0.1]
         ki: [2.0]
         kd: [15.0]
-        # A clean first contact (issue 8): in contact the force loop is better damped
-        # (K_fd 15 -> 40 1/s) and the integral runs only within 1 N of f_d, so it does not wind
-        # up while the force first rises. The approach keeps its 3.3 cm/s. The first-contact
-        # peak falls from 9.9 N (98 % overshoot) to 5.25 N (5 %).
+        # A clean first contact: in contact the force loop is better damped (kd_contact) and the
+        # integral runs only within integral_band of f_d, so it does not wind up while the force
+        # first rises; the approach keeps its speed (docs/force_and_contact.md).
         kd_contact: [40.0]
         integral_band: 1.0
-        # The sensor below has 0.05 N of noise and a 0.07 N bias: the default 0.2 N threshold
-        # (4 noise_std, no bias) let noise spikes "touch" the panel at t = 0.003 s, so the
-        # contact gate sits at 0.5 N, above noise and bias (first contact then at 0.89 s).
+        # The contact gate sits above the noise and the bias of the sensor below, so that noise
+        # spikes do not "touch" the panel before the tool does (docs/measurements.md).
         contact_threshold: 0.5
       - name: tip_xy
         kind: position
@@ -93,8 +91,8 @@ environment:
     size: [1.6, 1.2, 0.05]
     position: [-0.3, 0.0, -0.025]
     hydroelastic: rigid
-  # Soft foam panel: compliant hydroelastic (E = 5e5 Pa gives ~1.5 mm at 5 N under a 1 cm tip),
-  # top at z = 0.2439, 3 cm below the tip sphere at q_d.
+  # Soft foam panel: the compliant side of the contact (hydroelastic), top at z = 0.2439, 3 cm
+  # below the tip sphere at q_d.
   - name: panel
     size: [0.3, 0.3, 0.02]
     position: [-0.5378, 0.0, 0.2339]
@@ -106,7 +104,7 @@ environment:
 # The same case on the iiwa 14 (`--robot iiwa14`): at q_d its flange is at (0.5564, 0, 0.3977),
 # so the tip target and the panel move to +x (panel top again 3 cm below the tip); the pushed
 # bodies and points map to the iiwa's link frames.
-# ---- The real robot (issue 8): what the controller's nominal model does not know. ----
+# ---- The real robot: what the controller's nominal model does not know. ----
 # Link masses and inertias +-10 % (alternating), a 0.3 kg payload at the flange (cabling, an
 # adapter), rotor inertia +10 %, and joint friction of the LWR's order: viscous 0.5-0.8 N m s/rad
 # and Coulomb 0.5-1.0 N m with a 20 % Stribeck breakaway. Source for the order of magnitude:
@@ -134,9 +132,9 @@ robot_errors:
 # ---- What the controller reads, as over FRI at 1 kHz. ----
 # Link-side resolution of a 14-bit motor encoder behind a 160:1 gear is 2.4e-6 rad; the
 # velocity is a filtered difference of the measured positions; the command is applied one 1 ms
-# cycle later. The 50 Hz velocity filter (a 3° lag at the tasks' 2.5 Hz) keeps the encoder noise,
-# which K_obs M passes into r, under the 1 N m/ms rate limit: at 100 Hz the limiter clipped 32 %
-# of the ticks, at 50 Hz 3 %, and the errors in the pushes are as small or smaller.
+# cycle later. The 50 Hz velocity filter keeps the encoder noise, which K_obs M passes into r,
+# from tripping the 1 N m/ms rate limit on most ticks, for a small lag at the tasks' bandwidth
+# (docs/real_robot.md).
 sensing:
   encoder_resolution: 2.4e-6
   encoder_noise_std: 1.0e-6

@@ -1,4 +1,4 @@
-# The realistic twin of case2 (issue 8): the same tasks and pushes on a robot the model does not
+# The realistic twin of case2: the same tasks and pushes on a robot the model does not
 # match, read and driven as over FRI. `compare case2_real` runs it with and without the observer.
 # Case II of the paper (Section 5.2, Figs 11-12): orientation and position in priority.
 #   level 1: end-effector orientation (3) + XY of the end of link 5 (A5 wrist) (2)
@@ -72,7 +72,7 @@ environment:
     hydroelastic: rigid
 # The same case on the iiwa 14 (`--robot iiwa14`): frames flange and wrist exist on both robots;
 # the pushed bodies and points map to the iiwa's link frames.
-# ---- The real robot (issue 8): what the controller's nominal model does not know. ----
+# ---- The real robot: what the controller's nominal model does not know. ----
 # Link masses and inertias +-10 % (alternating), a 0.3 kg payload at the flange (cabling, an
 # adapter), rotor inertia +10 %, and joint friction of the LWR's order: viscous 0.5-0.8 N m s/rad
 # and Coulomb 0.5-1.0 N m with a 20 % Stribeck breakaway. Source for the order of magnitude:
@@ -100,9 +100,9 @@ robot_errors:
 # ---- What the controller reads, as over FRI at 1 kHz. ----
 # Link-side resolution of a 14-bit motor encoder behind a 160:1 gear is 2.4e-6 rad; the
 # velocity is a filtered difference of the measured positions; the command is applied one 1 ms
-# cycle later. The 50 Hz velocity filter (a 3° lag at the tasks' 2.5 Hz) keeps the encoder noise,
-# which K_obs M passes into r, under the 1 N m/ms rate limit: at 100 Hz the limiter clipped 32 %
-# of the ticks, at 50 Hz 3 %, and the errors in the pushes are as small or smaller.
+# cycle later. The 50 Hz velocity filter keeps the encoder noise, which K_obs M passes into r,
+# from tripping the 1 N m/ms rate limit on most ticks, for a small lag at the tasks' bandwidth
+# (docs/real_robot.md).
 sensing:
   encoder_resolution: 2.4e-6
   encoder_noise_std: 1.0e-6

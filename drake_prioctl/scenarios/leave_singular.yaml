@@ -1,9 +1,8 @@
 # Safety layer, leaving a singular start: Case III's tasks and null space, started at the
 # stretched (kinematically singular) q = 0 with the targets of the paper's q_d — the flange and
-# the wrist where they are at q_d, 0.96 m and 0.54 m away — and the null space toward q_d. Both
-# levels start singular (reported), so the supervisor first approaches q_d in joint space and
-# hands over to the tasks near it (README, the safety layer): converged to 3e-9 m from 3 s on,
-# every torque within the limits and the rate limit.
+# the wrist where they are at q_d, far from where they start — and the null space toward q_d.
+# Both levels start singular (reported), so the supervisor first approaches q_d in joint space
+# and hands over to the tasks near it (docs/safety.md).
 name: leave_singular
 description: "Case III leaving the stretched q = 0 for the paper's q_d: singular start, torques within limits"
 robot: lwr4plus

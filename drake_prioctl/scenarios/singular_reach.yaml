@@ -1,9 +1,8 @@
 # Safety layer, singularities: Case III with the level-1 flange target at 0.995 of the arm's
 # reach, so that the arm stretches toward a kinematic singularity, while level 2 holds the
 # wrist's XY where it starts (which the stretched arm cannot keep: level 2 loses its rank and is
-# reported), and a push on the forearm once the arm is out. Before the safety layer this
-# commanded up to 2.8 MN·m; now every torque stays within the LWR's limits and the singular
-# events are in metrics.json (singularity, limits). With
+# reported), and a push on the forearm once the arm is out. Every torque stays within the LWR's
+# limits, and the singular events are in metrics.json (singularity, limits). With
 # `--set "levels[0].tasks[0].target=[-0.86002,0.0,0.4279]"` the target is at 1.0 of the reach.
 name: singular_reach
 description: "Case III reaching to 0.995 of the arm's reach: level 2 goes singular, reported; torques within limits"
