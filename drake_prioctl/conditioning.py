@@ -1,4 +1,4 @@
-"""How exact a level stays along its well-conditioned directions (issue 7, Remark 4).
+"""How exact a level stays along its well-conditioned directions (Remark 4).
 
 Near a singularity the singularity handling takes a level's ill-conditioned directions out of
 its task (`hierarchy.singular_weights`); the promise is that the other directions stay exact.

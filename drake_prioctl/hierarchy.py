@@ -91,7 +91,7 @@ __all__ = [
 
 METHODS = ("ott", "svd")
 
-try:  # The LAPACK gufunc behind np.linalg.inv, without its ~3 µs of Python wrapping per call.
+try:  # The LAPACK gufunc behind np.linalg.inv, without its Python wrapping (costly on 7×7).
     from numpy.linalg import _umath_linalg
 
     _inv = functools.partial(_umath_linalg.inv, signature="d->d")
@@ -116,11 +116,10 @@ def record(cls, /, **fields):
     """``cls(**fields)`` for a frozen dataclass `cls` with no ``__post_init__``, every field
     given, built without the generated ``__init__``.
 
-    That ``__init__`` sets each field through ``object.__setattr__``, about 0.1 µs a field, and
-    the controller builds several records per tick (`ArmDynamics`, each task's
-    `TaskKinematics`, each `Level`, the `HierarchySnapshot`). This makes the same object — same
-    class, same instance ``__dict__`` — in about half the time (tests/test_controller_fast_paths
-    checks each record kind against its constructor).
+    That ``__init__`` sets each field through ``object.__setattr__``, and the controller builds
+    several records per tick (`ArmDynamics`, each task's `TaskKinematics`, each `Level`, the
+    `HierarchySnapshot`). This makes the same object — same class, same instance ``__dict__`` —
+    faster (tests/test_controller_fast_paths checks each record kind against its constructor).
     """
     obj = object.__new__(cls)
     obj.__dict__.update(fields)
@@ -499,7 +498,7 @@ def protect_levels(hierarchy: Hierarchy, tau: np.ndarray, upto: int) -> np.ndarr
     above (eq 14) and this changes nothing (to rounding). Near a singularity the null-space basis
     of the rank-deficient stack is the damped one, eqs 13–14 hold only approximately, and the
     torques of the lower levels and of the null space leak into the higher levels' healthy
-    directions (measured: level 1 off by 8.5 mm under a push, at 1.0 of the reach). Projecting
+    directions (`singular_reach` at 1.0 of the reach: docs/measurements.md). Projecting
     restores strict priority along the directions the higher levels still control; their
     singular directions carry no weight in Λ̄_j and are left to the lower terms.
     """

@@ -467,8 +467,8 @@ def _view(buf, spec):
 
 
 def _level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma=1.0) -> Level:
-    """`Level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma)` as a `record` (0.4 µs
-    against 0.9 µs; a tick builds one per level)."""
+    """`Level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma)` as a `record`, faster than
+    the constructor (a tick builds one per level)."""
     return record(
         Level,
         Jbar=Jbar,

@@ -2,8 +2,8 @@
 
 The kernels (`hierarchy_kernel`, `observer_kernel`) are plain Python functions of arrays,
 compiled by numba (``njit(cache=True)``) the first time they are called. The compiled code is
-kept on disk, so the compile (~8 s on a loaded 2-core machine) happens once per machine and later
-processes load it in a fraction of a second. Where it goes:
+kept on disk, so the compile (seconds) happens once per machine and later processes load it in a
+fraction of a second. Where it goes:
 
 1. ``$NUMBA_CACHE_DIR`` when set, else ``$XDG_CACHE_HOME/drake-prioctl/numba`` (by default
    ``~/.cache/drake-prioctl/numba``);
@@ -30,9 +30,9 @@ from pathlib import Path
 __all__ = ["cache_dir", "enabled", "first_call", "njit"]
 
 ENV_SWITCH = "DRAKE_PRIOCTL_JIT"
-# After this long in a first call, the call is compiling (a cache load takes ~0.1 s): say so.
+# After this long in a first call, the call is compiling (a cache load is far quicker): say so.
 NOTICE_AFTER = 0.5  # [s]
-COMPILE_SECONDS = 10  # the "~N s" of the notice: measured 6–8 s for both kernels, loaded 2 cores
+COMPILE_SECONDS = 10  # the "~N s" of the notice: a little above both kernels' compile time
 
 
 def _writable(folder: Path) -> bool:

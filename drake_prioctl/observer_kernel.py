@@ -1,8 +1,8 @@
 """One step of the momentum observer (eq 21, `MomentumObserver.step`) as a compiled kernel.
 
 The same arithmetic as `MomentumObserver.reference_step`, element by element and in the same
-order, in one call instead of about fifteen numpy calls on 7-vectors (measured: 13–19 µs in numpy,
-about 2 µs here, call included). The memory layout is the observer's:
+order, in one call instead of about fifteen numpy calls on 7-vectors, whose per-call overhead
+is most of the cost. The memory layout is the observer's:
 [initialized, p(0), I(k), r(k), β(k), M(k) (n·n)].
 """
 

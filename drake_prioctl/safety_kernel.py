@@ -4,8 +4,8 @@ compiled kernels.
 Each tick the limiter, the supervisor, the singularity monitor and the joint-limit guard first
 ask whether anything has to be done: the demand inside the limiter's box, no joint past the
 supervisor's `engage`, no level singular, no joint inside the guard's margin. Almost always
-nothing has, and the answer took about ten numpy calls on 7-vectors (1 µs each, most of it
-call overhead). Each kernel here gives that answer in one call, with the same arithmetic
+nothing has, and the answer takes about ten numpy calls on 7-vectors, most of their time call
+overhead. Each kernel here gives that answer in one call, with the same arithmetic
 element by element, so that on the usual path the systems return exactly what their general
 numpy functions (`limit_torque`, `supervise`, `track_singular`, `limit_torque_of`) would; when
 the answer is "something happens" (or a value is NaN) the system runs the general function.

@@ -158,7 +158,7 @@ def _error_result(error: Exception, wall: float) -> dict:
 
 
 def _warm_up() -> None:
-    """Import the simulation stack (Drake, about 1 s) on a worker."""
+    """Import the simulation stack (Drake, slow to import) on a worker, before the clock starts."""
     import drake_prioctl.run  # noqa: F401
 
 

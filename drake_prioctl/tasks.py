@@ -1,4 +1,4 @@
-"""Task kinds of the paper: position (eq 24), orientation (eq 25), joint-space null-space posture.
+"""Task kinds of the paper: force (eq 23), position (eq 24) and orientation (eq 25) tasks.
 
 A task maps a plant and a plant Context to its kinematics — value, Jacobian J_i and bias
 J̇_i q̇ — and maps those to the error and the command acceleration of its equation. Tasks never own
@@ -32,8 +32,8 @@ class TaskKinematics:
         J: task Jacobian J_i, (k, nv).
         bias: J̇_i q̇, (k,).
 
-    Plain arrays rather than a RigidTransform: this is built several times per tick, and the
-    pydrake transform-times-point wrapper costs ~10 µs a call.
+    Plain arrays rather than a RigidTransform: this is built several times per tick, and each
+    call through the pydrake transform-times-point wrapper is slow next to the arithmetic.
     """
 
     p_WP: np.ndarray  # (3,)
@@ -304,10 +304,10 @@ class ForceTask:
         contact_threshold: |f_f| above which the tool is in contact [N].
         kd_contact: K_fd per axis in contact [1/s]; None or empty: `kd`. A contact-transition
             gain schedule: a light damping sets the approach speed |K_fp f_d| / K_fd, a heavier
-            one damps the force loop once the tool touches (README: a clean first contact). The
+            one damps the force loop once the tool touches (docs/force_and_contact.md). The
             damping moves from `kd` to `kd_contact` smoothly as |f_f| rises from the contact
             threshold to |f_d| (`contact_weight`), not in one tick: a step in K_fd at the
-            approach speed would step the torque past the 1 N·m/ms rate limit of `limits:`.
+            approach speed would step the torque past the rate limit of `limits:`.
         integral_band: integrate only while |f̃| is within this band [N] (conditional
             integration: the integral does not wind up while the force first rises); 0: always.
         field: where the task came from, used to name the bad field in errors (default `name`).

@@ -67,14 +67,10 @@ def derivative_along_velocity(plant: MultibodyPlant, contexts, q, v, evaluate, a
     Ṁ or the matrices J̇: both come from here (`ArmDynamicsSystem` asks for all of them in one
     call, so they share the two contexts and their position kinematics).
 
-    Why central (measured on drake 1.51.1, the LWR with tool, 50 random states, against Ṁ and
-    J̇ of Drake's AutoDiffXd plant, which is exact but costs 110–280 µs): the central difference
-    with `STEP` = 1e-6 rad is within 2e-9 of Ṁ and 1.2e-9 of J̇ (relative to their largest
-    entry). A one-sided difference reusing M and J_i at x saves one SetPositions, one M and the
-    J_i (11–15 µs of the tick) but is O(ε): at its best step (3e-8 rad) within 1.3e-7 of Ṁ and
-    6e-8 of J̇, and it moved the shipped cases' metrics by up to 1.6e-6 relative (case2's
-    1.7e-10 m final error of its level-2 task; 1e-7 elsewhere), past the 1e-6 the metrics are
-    held to. So the central difference stays.
+    Why central: Drake's AutoDiffXd plant gives Ṁ and J̇ exactly but is too slow for the
+    tick; the central difference is O(ε²) and agrees with it closely, while a
+    one-sided difference reusing M and J_i at x is cheaper but only O(ε), and moved the shipped
+    cases' metrics by more than they are held to (the comparison: docs/measurements.md).
     """
     speed = float(np.abs(v).max()) if v.size else 0.0
     if speed <= 1e-12:
@@ -100,9 +96,9 @@ def compute_arm_dynamics(
 ) -> ArmDynamics:
     """ArmDynamics at state x, using three scratch plant contexts (overwritten here).
 
-    Ṁ comes from `derivative_along_velocity` of M: one direction, two mass matrices, 1e-9
-    relative accuracy. With a `stack`, its kinematics at x and (when it asks) its J̇_i come
-    from the same contexts: the ± pair evaluates M and every J_i together.
+    Ṁ comes from `derivative_along_velocity` of M: one direction, two mass matrices. With a
+    `stack`, its kinematics at x and (when it asks) its J̇_i come from the same contexts: the ±
+    pair evaluates M and every J_i together.
     """
     ctx, ctx_plus, ctx_minus = contexts
     nq = plant.num_positions()
@@ -522,7 +518,7 @@ class TaskLevelController(LeafSystem):
             slowing): near a singularity the same task speed needs joint speeds growing as 1/σ.
             (Orientation tasks are not slowed. The level's σ is measured with each task's rows
             normalised, `prioritize(blocks=...)`, so a level mixing rad and m rows is not
-            slowed by its units: Case II's level 1 reads ≥ 0.15, not 0.058.)
+            slowed by its units.)
         torque_limit, torque_share: with the effort limits τ_max (nv,) [Nm] (None: no bound),
             the level's torque is scaled down as a whole to within `headroom`(τ_max,
             torque_share, C q̇ − τ_g): its share of what gravity and Coriolis leave. Scaling keeps
@@ -813,7 +809,7 @@ class NullSpaceImpedance(LeafSystem):
             # damping and the joint-limit potential hold them, instead of leaving them free.
             # Not the posture spring K q̃: toward a far q_d it pulls the arm out of the
             # stretch, against the level that takes the direction back as σ recovers, and the
-            # tug-of-war swings the arm 10–20 mm along it (singular_reach at 1.0 of the reach).
+            # tug-of-war swings the arm along it (singular_reach at 1.0 of the reach).
             tau = tau + uncovered(snapshot.hierarchy, held)
             # Strict priority over every task level, which the damped basis alone no longer keeps.
             tau = protect_levels(snapshot.hierarchy, tau, len(snapshot.hierarchy.levels) - 1)

@@ -18,7 +18,7 @@ Two layers, both functions of (q, q̇) that switch on smoothly inside a margin o
 
 Why not the joint-limit constraint of the plant, or a hard joint-limit level in the hierarchy:
 the plant's constraint torque is invisible to the controller and lands in the observer's
-residual (it fired the §5.4 fallback over and over, issue 7); an extra level whose rows appear
+residual (where it set off the §5.4 fallback again and again); an extra level whose rows appear
 and disappear changes the dimensions of eqs 6–15 from tick to tick and makes the torque jump
 when it switches, while the guard's torque is C¹ in q by construction (see `activation`).
 

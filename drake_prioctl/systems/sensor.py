@@ -11,7 +11,7 @@ from drake_prioctl.systems.sensing import filter_pole
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors (np.cross costs ~50 µs a call on this machine)."""
+    """a × b for 3-vectors, written out: np.cross costs far more than the arithmetic here."""
     return np.array(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
