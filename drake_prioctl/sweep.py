@@ -245,7 +245,7 @@ def _cell(value) -> str:
 
 
 def _warm_up() -> None:
-    """Import the simulation stack (Drake, about 1 s) on a worker."""
+    """Import the simulation stack (Drake, slow to import) on a worker, before the clock starts."""
     import drake_prioctl.run  # noqa: F401
 
 
