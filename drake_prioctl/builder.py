@@ -761,6 +761,34 @@ class BuiltScenario:
     meshcat: object | None = None  # the Meshcat it draws in, if any
 
 
+#: The systems that hold commands on their way to the motors (and the observer's copy of them).
+COMMAND_LINES = ("command_delay", "command_sent", "observer_actuation_hold")
+
+
+def start_command_lines(built: BuiltScenario, root_context) -> None:
+    """Fill the command delay lines with the controller's first command, in `root_context`
+    (the arm already at q_initial).
+
+    Drake's delay lines start at zero: the plant would get no torque for the first k ticks and
+    fall, and the controller's first reaction to that fall is the torque step that the rate
+    limit then clips. A robot under its own gravity compensation before the controller starts
+    holds itself; so does the simulated one, with the first command the controller sends.
+    """
+    lines = [built.systems[name] for name in COMMAND_LINES if name in built.systems]
+    if not lines:
+        return
+    delay = built.systems.get("command_delay")
+    if delay is not None:  # the command as it enters the delay line
+        first = delay.get_input_port(0).Eval(delay.GetMyContextFromRoot(root_context))
+    else:
+        plant = built.plant
+        first = plant.get_actuation_input_port().Eval(plant.GetMyContextFromRoot(root_context))
+    for line in lines:
+        context = line.GetMyMutableContextFromRoot(root_context)
+        size = context.get_discrete_state(0).size()
+        context.SetDiscreteState(0, np.tile(first, size // first.size))
+
+
 def add_pushes(builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario) -> PushSource:
     """The scenario's pushes as a PushSource named "pushes", driving the plant's applied spatial
     forces (the scenario is read as given: pass a resolved one)."""

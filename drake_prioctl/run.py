@@ -15,7 +15,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from drake_prioctl.builder import BuiltScenario, build_scenario
+from drake_prioctl.builder import BuiltScenario, build_scenario, start_command_lines
 from drake_prioctl.conditioning import well_conditioned_errors
 from drake_prioctl.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.errors import ConfigError, SimulationDiverged, caused_by_interrupt
@@ -679,6 +679,7 @@ def simulate(
     plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
     built.plant.SetPositions(plant_ctx, s.q_initial)
     built.plant.SetVelocities(plant_ctx, np.zeros(built.plant.num_velocities()))
+    start_command_lines(built, context)
     recorder = _Recorder(built, progress=progress, duration=s.duration)
     simulator.set_monitor(recorder)
     if live:

@@ -268,7 +268,8 @@ class SafetyConfig:
         velocity_fraction: ... when a joint passes this fraction of its velocity limit
             (`limits.velocity`),
         error_bound: ... or when level 1's position and orientation error passes this bound
-            after the level has held its target [m, and ε ≈ half the angle].
+            while the level is held to its target: from the start when it starts within the
+            bound, else once it has settled [m, and ε ≈ half the angle].
     """
 
     enabled: bool = True
@@ -281,7 +282,7 @@ class SafetyConfig:
     watch_loop: bool = True
     limited_time: float = 0.3
     velocity_fraction: float = 1.0
-    error_bound: float = 0.02
+    error_bound: float = 0.01
 
 
 @dataclasses.dataclass

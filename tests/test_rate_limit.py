@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from drake_prioctl import builder as builder_module
+from drake_prioctl import run as run_module
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
 from drake_prioctl.run import engagement_event, simulate
@@ -48,6 +49,18 @@ def test_sustained_limiting_latches_after_limited_time():
     assert np.array_equal(_tick(m, t=0.2), m)  # latched
 
 
+def test_limiting_while_level_1_is_off_its_target_faults_sooner():
+    """A third of limited_time is enough while a held level 1 is more than 1 mm off target."""
+    m = _tick(initial_memory(), error=0.0)
+    for k in range(40):
+        m = _tick(m, limited=True, error=0.002, t=k * H)
+    assert m[1:4].tolist() == pytest.approx([1.0, 0.033, 1.0])  # 34 ticks: 0.1 / 3 s
+    m = _tick(initial_memory(), error=0.0)
+    for k in range(40):  # the same limiting with level 1 on target: no fault yet
+        m = _tick(m, limited=True, error=0.0005, t=k * H)
+    assert m[1] == 0.0
+
+
 def test_isolated_limited_ticks_never_fault():
     """Half the ticks limited (encoder noise clipped now and then) keep the counter near zero."""
     m = initial_memory()
@@ -58,12 +71,16 @@ def test_isolated_limited_ticks_never_fault():
 
 def test_joint_velocity_and_task_error_bound():
     """A joint past its velocity limit latches a fault naming the joint (0-based) and its
-    velocity; level 1's error past the bound does once the level has held within 1 mm for
-    0.1 s, and not during an approach that overshoots before it settles."""
+    velocity. Level 1's error past the bound does from the first tick when the tasks start
+    within it; from farther, only once the level has held within 1 mm for 0.1 s, so an approach
+    that overshoots its target before it settles is no fault."""
     v = np.zeros(7)
     v[5] = -2.2
     m = _tick(initial_memory(), v=v, t=0.5)
     assert m[1:6].tolist() == pytest.approx([1.0, 0.5, 2.0, 5.0, -2.2])
+    m = _tick(initial_memory(), error=0.0)
+    m = _tick(m, error=0.021, t=0.002)  # started at its target: judged at once
+    assert m[1:6].tolist() == pytest.approx([1.0, 0.002, 3.0, -1.0, 0.021])
     m = initial_memory()
     for k in range(50):  # an approach: far, then through the target, then past it
         m = _tick(m, error=0.08 - 0.002 * k if k < 40 else 0.025)
@@ -71,7 +88,7 @@ def test_joint_velocity_and_task_error_bound():
         m = _tick(m, error=0.0005)
     assert m[1] == 0.0
     m = _tick(m, error=0.03)  # not yet settled (99 ticks in the band): still no fault
-    assert m[1] == 0.0 and m[6] == 0.0
+    assert m[1] == 0.0 and m[8] == 0.0
     for _ in range(100):
         m = _tick(m, error=0.0005)
     m = _tick(m, error=0.015)
@@ -83,14 +100,12 @@ def test_joint_velocity_and_task_error_bound():
 def test_watchdog_is_idle_while_the_tasks_are_weighted_down():
     """In the fallback nothing counts: the counter stays empty and level 1 must settle again
     once the tasks are back."""
-    m = initial_memory()
-    for _ in range(200):
-        m = _tick(m, error=0.0)
-    assert m[6] >= 0.1
+    m = _tick(initial_memory(), error=0.0)
+    assert m[7] == 1.0  # held from the start
     for k in range(300):
         m = _tick(m, limited=True, error=0.001 * k, tasks_run=False)
-    assert m[1] == 0.0 and m[0] == 0.0 and m[6] == 0.0
-    assert _tick(m, error=0.05)[1] == 0.0
+    assert m[1] == 0.0 and m[0] == 0.0 and m[7] == 0.0
+    assert _tick(m, error=0.05)[1] == 0.0  # the tasks come back far from the target
 
 
 def test_supervisor_loop_fault_is_latched():
@@ -222,10 +237,10 @@ def test_iiwa_holds_with_one_tick_of_delay():
 
 
 def test_watchdog_catches_the_stale_rate_box():
-    """With the rate box centred on the plant's delayed actuation (the defect, rebuilt here),
-    the loop swings from the start; the watchdog latches a sustained-limiting fault after
-    limited_time (0.3 s) and the joint impedance holds the flange within 3 cm, where it swung
-    by 13 cm."""
+    """With the rate box centred on the plant's delayed actuation and the delay line starting
+    at zero torque (the defect as it was, rebuilt here), the loop swings from the start; the
+    watchdog latches a sustained-limiting fault and the joint impedance holds the flange within
+    3 cm, where it swung by 13 cm."""
     source = inspect.getsource(builder_module.add_limiter)
     stale = source.replace(
         "command if s.sensing.command_delay_ticks > 0 else plant.get_net_actuation_output_port()",
@@ -236,12 +251,41 @@ def test_watchdog_catches_the_stale_rate_box():
     exec(stale, namespace)
     original = builder_module.add_limiter
     builder_module.add_limiter = namespace["add_limiter"]
+    run_module.start_command_lines = lambda built, context: None
     try:
         s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=1")
         metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
     finally:
         builder_module.add_limiter = original
+        run_module.start_command_lines = builder_module.start_command_lines
     events = metrics["safety"]["events"]
     assert [e["kind"] for e in events] == ["loop_fault"]
     assert events[0]["reason"] == "sustained_limiting" and events[0]["t"] < 0.35
     assert _peak_after(log, 1, 0.0) < 0.03
+
+
+def test_a_loop_that_needs_more_torque_rate_than_the_limit_is_caught():
+    """At 16x Case III's stiffness with two ticks of delay, the twin's loop asks for more than
+    1 N·m/ms on a large share of its ticks (stable without the rate limit, swinging with it):
+    the watchdog hands it to the joint impedance as soon as level 1 leaves its 1 mm band."""
+    s = _scenario(
+        "case3_real",
+        None,
+        "levels[0].tasks[0].kp=[14400.0]",
+        "levels[0].tasks[0].kd=[240.0]",
+        "sensing.command_delay_ticks=2",
+    )
+    metrics, log = simulate(s, duration=0.6, figures=False, replay=False)
+    events = metrics["safety"]["events"]
+    assert [e["kind"] for e in events] == ["loop_fault"]
+    error = np.linalg.norm(log["error_level_1"], axis=1)
+    onset = log["t"][np.flatnonzero(error > 1e-3)[0]]
+    assert events[0]["t"] <= onset + 0.1
+
+
+def test_the_delay_line_starts_with_the_first_command():
+    """With a command delay the plant holds the first command from the first step: no fall
+    under gravity for k ticks (which the rate limit would then clip)."""
+    s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=3")
+    _, log = simulate(s, duration=0.01, figures=False, replay=False)
+    np.testing.assert_allclose(log["tau_applied"][1], log["tau"][0], atol=1e-9)

@@ -8,15 +8,21 @@ watchdog sees such a loop by three signs, each of which a healthy run never show
 - **sustained limiting**: the torque limiter shedding or clipping on most ticks. A leaky
   counter rises by h on a limited tick and falls by h on a free one; it passes `limited_time`
   only after that much more limited than free time (all ticks limited: `limited_time` s);
-  isolated clipped ticks, such as encoder noise causes, keep it near zero;
+  isolated clipped ticks, such as encoder noise causes, keep it near zero. A third of it is
+  enough while level 1 is held (below) and off its target by more than SETTLE_BAND: a loop
+  whose normal operation needs more torque rate than the limit allows swings from the start,
+  while the healthy transients that the limit clips for longer — a re-approach after the
+  fallback — are not held yet;
 - **joint velocity**: |q̇_j| beyond `velocity_fraction` of the model's velocity limit;
 - **task error**: level 1's error (its position and orientation rows, in m and in ε ≈ half
-  the angle) beyond `error_bound` once the level has held its target: within SETTLE_BAND for
-  SETTLE_TIME while the tasks ran. Nothing may disturb level 1, and the observer cancels what
-  pushes it, so a settled level 1 stays near its target, even in a push. Before it settles —
-  an approach, a re-approach after the fallback that overshoots its target — its error is not
-  judged: that is the transient of a healthy loop. Lower levels are not watched, since they
-  may legitimately lose their targets to the levels above (Remark 3, a singular level).
+  the angle) beyond `error_bound` while the level is held to its target: from the first tick
+  of the tasks when they start within the bound (a regulation case, where a loop unstable from
+  the start must be caught), else once the level has settled, within SETTLE_BAND for
+  SETTLE_TIME. Nothing may disturb level 1, and the observer cancels what pushes it, so a held
+  level 1 stays near its target, even in a push. An approach from farther, or a re-approach
+  after the fallback that overshoots its target, is not judged before it settles: that is the
+  transient of a healthy loop. Lower levels are not watched, since they may legitimately lose
+  their targets to the levels above (Remark 3, a singular level).
 
 None of them counts while the supervisor has the tasks weighted down (its fallback or its
 approach from a singular start): the minima follow the errors then. The first sign latches a
@@ -36,10 +42,11 @@ LIMITING, VELOCITY, TASK_ERROR = 1.0, 2.0, 3.0
 SETTLE_BAND, SETTLE_TIME = 1e-3, 0.1
 
 # The watchdog's discrete state, by slot: the leaky counter [s], then the fault [faulted, time,
-# reason, index (the joint, 0-based, or −1), value], then how long level 1 has been within the
-# settle band [s] (SETTLE_TIME or more: settled, kept until the tasks are weighted down).
-_COUNTER, _FAULTED, _T, _REASON, _INDEX, _VALUE, _SETTLED = range(7)
-_FAULT = slice(_FAULTED, _SETTLED)
+# reason, index (the joint, 0-based, or −1), value], then whether the tasks ran last tick,
+# whether level 1 is held to its target (its error judged), and how long it has been within
+# the settle band [s].
+_COUNTER, _FAULTED, _T, _REASON, _INDEX, _VALUE, _RUNNING, _HELD, _SETTLE = range(9)
+_FAULT = slice(_FAULTED, _RUNNING)
 
 
 def watch(
@@ -65,26 +72,30 @@ def watch(
     if m[_FAULTED] > 0.5:
         return m
     if not tasks_run:
-        m[_COUNTER], m[_SETTLED] = 0.0, 0.0
+        m[_COUNTER], m[_RUNNING], m[_HELD], m[_SETTLE] = 0.0, 0.0, 0.0, 0.0
         return m
+    if m[_RUNNING] < 0.5:  # the tasks (re)start: held at once if they start near the target
+        m[_RUNNING], m[_HELD] = 1.0, float(error <= error_bound)
+    held = m[_HELD] > 0.5
+    if not held:
+        m[_SETTLE] = m[_SETTLE] + h if error <= SETTLE_BAND else 0.0
+        m[_HELD] = float(m[_SETTLE] >= SETTLE_TIME - 1e-12)
     m[_COUNTER] = max(0.0, m[_COUNTER] + (h if limited else -h))
-    settled = m[_SETTLED] >= SETTLE_TIME - 1e-12
-    if not settled:
-        m[_SETTLED] = m[_SETTLED] + h if error <= SETTLE_BAND else 0.0
     speed = np.abs(v) / v_max
-    if m[_COUNTER] >= limited_time - 1e-12:
+    off_target = held and error > SETTLE_BAND
+    if m[_COUNTER] >= (limited_time / 3.0 if off_target else limited_time) - 1e-12:
         m[_FAULT] = [1.0, t, LIMITING, -1.0, m[_COUNTER]]
     elif speed.size and speed.max() > velocity_fraction:
         j = int(np.argmax(speed))
         m[_FAULT] = [1.0, t, VELOCITY, j, v[j]]
-    elif settled and error > error_bound:
+    elif held and error > error_bound:
         m[_FAULT] = [1.0, t, TASK_ERROR, -1.0, error]
     return m
 
 
 def initial_memory() -> np.ndarray:
-    """No fault, an empty counter, level 1 not settled yet."""
-    return np.zeros(_SETTLED + 1)
+    """No fault, an empty counter, the tasks not started yet."""
+    return np.zeros(_SETTLE + 1)
 
 
 class LoopWatchdog(LeafSystem):
@@ -145,7 +156,7 @@ class LoopWatchdog(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "loop_fault_estimated",
-            _SETTLED - _FAULTED,
+            _RUNNING - _FAULTED,
             self._calc_fault,
             prerequisites_of_calc={self.discrete_state_ticket(self._memory)},
         )
