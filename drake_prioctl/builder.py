@@ -767,7 +767,8 @@ COMMAND_LINES = ("command_delay", "command_sent", "observer_actuation_hold")
 
 def start_command_lines(built: BuiltScenario, root_context) -> None:
     """Fill the command delay lines with the controller's first command, in `root_context`
-    (the arm already at q_initial).
+    (the arm already at q_initial, the simulator initialized so that the sensing holds its
+    first sample).
 
     Drake's delay lines start at zero: the plant would get no torque for the first k ticks and
     fall, and the controller's first reaction to that fall is the torque step that the rate

@@ -679,7 +679,6 @@ def simulate(
     plant_ctx = built.plant.GetMyMutableContextFromRoot(context)
     built.plant.SetPositions(plant_ctx, s.q_initial)
     built.plant.SetVelocities(plant_ctx, np.zeros(built.plant.num_velocities()))
-    start_command_lines(built, context)
     recorder = _Recorder(built, progress=progress, duration=s.duration)
     simulator.set_monitor(recorder)
     if live:
@@ -696,7 +695,8 @@ def simulate(
             with _ctrl_c_ends_after_the_step(recorder):
                 if live:  # announced once every check has passed, with Ctrl-C handled
                     print(f"Meshcat: {meshcat.web_url()}", flush=True)
-                simulator.Initialize()
+                simulator.Initialize()  # the sensing's first sample, which the command reads
+                start_command_lines(built, context)
                 simulator.AdvanceTo(s.duration)
         interrupted = recorder.stop_requested
     except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:

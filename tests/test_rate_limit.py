@@ -266,8 +266,9 @@ def test_watchdog_catches_the_stale_rate_box():
 
 def test_a_loop_that_needs_more_torque_rate_than_the_limit_is_caught():
     """At 16x Case III's stiffness with two ticks of delay, the twin's loop asks for more than
-    1 N·m/ms on a large share of its ticks (stable without the rate limit, swinging with it):
-    the watchdog hands it to the joint impedance as soon as level 1 leaves its 1 mm band."""
+    1 N·m/ms on a large share of its ticks (stable without the rate limit; with it, quiet for a
+    while, then swinging): the watchdog hands it to the joint impedance within 0.1 s of level 1
+    leaving its 1 mm band."""
     s = _scenario(
         "case3_real",
         None,
@@ -275,7 +276,7 @@ def test_a_loop_that_needs_more_torque_rate_than_the_limit_is_caught():
         "levels[0].tasks[0].kd=[240.0]",
         "sensing.command_delay_ticks=2",
     )
-    metrics, log = simulate(s, duration=0.6, figures=False, replay=False)
+    metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
     events = metrics["safety"]["events"]
     assert [e["kind"] for e in events] == ["loop_fault"]
     error = np.linalg.norm(log["error_level_1"], axis=1)
