@@ -18,7 +18,7 @@ from drake_prioctl.run import engagement_event, simulate
 from drake_prioctl.scenarios import load_scenario, resolved
 from drake_prioctl.sweep import assignments_of, judge
 from drake_prioctl.systems.safety import LOOP_FAULT, TASKS, SafetySupervisor, supervise
-from drake_prioctl.systems.watchdog import LoopWatchdog, initial_memory, watch
+from drake_prioctl.systems.watchdog import LoopWatchdog, initial_memory, quiet, watch
 
 H = 1e-3
 V_MAX = np.full(7, 2.0)
@@ -59,6 +59,20 @@ def test_limiting_while_level_1_is_off_its_target_faults_sooner():
     for k in range(40):  # the same limiting with level 1 on target: no fault yet
         m = _tick(m, limited=True, error=0.0005, t=k * H)
     assert m[1] == 0.0
+
+
+def test_quiet_ticks_are_the_ones_watch_leaves_alone():
+    """`quiet` is true only where `watch` returns the state unchanged (its fast path)."""
+    rng = np.random.default_rng(0)
+    held = _tick(initial_memory(), error=0.0)
+    for _ in range(500):
+        m = held.copy() if rng.random() < 0.7 else initial_memory()
+        m[0] = 0.0 if rng.random() < 0.7 else 0.05
+        limited, error = bool(rng.random() < 0.2), float(rng.choice([0.0, 5e-4, 2e-3, 0.05]))
+        tasks_run = bool(rng.random() < 0.9)
+        if quiet(m, limited, error, 1.0 if tasks_run else 0.5):
+            after = _tick(m, limited=limited, error=error, tasks_run=tasks_run)
+            np.testing.assert_array_equal(after, m)
 
 
 def test_isolated_limited_ticks_never_fault():

@@ -93,6 +93,20 @@ def watch(
     return m
 
 
+def quiet(memory: np.ndarray, limited: bool, error: float, weight: float) -> bool:
+    """Whether `watch` leaves `memory` as it is on a tick whose joints are all within their
+    velocity bound: the tasks run and hold level 1 within the settle band, nothing is limited
+    and the counter is empty (the usual tick)."""
+    return (
+        weight >= 1.0
+        and not limited
+        and error <= SETTLE_BAND
+        and memory[_COUNTER] == 0.0
+        and memory[_RUNNING] > 0.5
+        and memory[_HELD] > 0.5
+    )
+
+
 def initial_memory() -> np.ndarray:
     """No fault, an empty counter, the tasks not started yet."""
     return np.zeros(_SETTLE + 1)
@@ -148,6 +162,7 @@ class LoopWatchdog(LeafSystem):
             velocity_fraction=float(velocity_fraction),
             error_bound=float(error_bound),
         )
+        self._velocity_bound = float(velocity_fraction) * self._v_max
         self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
         self._limiting = self.DeclareVectorInputPort("limiting_estimated", int(num_terms) + 1)
         self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
@@ -164,6 +179,11 @@ class LoopWatchdog(LeafSystem):
     def _calc_fault(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state().value(self._memory)[_FAULT])
 
+    def _slow(self, x: np.ndarray) -> bool:
+        """Every joint within its share of the velocity limit."""
+        v = x[self._v_max.size :]
+        return bool(np.all(np.abs(v) <= self._velocity_bound))
+
     def _update(self, context: Context, discrete_state) -> None:
         memory = context.get_discrete_state().value(self._memory)
         if memory[_FAULTED] > 0.5:  # latched: nothing changes any more
@@ -174,6 +194,8 @@ class LoopWatchdog(LeafSystem):
         x = self._state.Eval(context)
         error = float(np.linalg.norm(self._error.Eval(context)[self._rows]))
         weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
+        if quiet(memory, limited, error, weight) and self._slow(x):
+            return  # `watch` would return the state as it is; the update holds a copy of it
         after = watch(
             memory,
             limited=limited,
