@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder
 
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
@@ -42,6 +42,7 @@ from drake_prioctl.builder import (
     add_scenario_scene,
     build_scenario,
 )
+from drake_prioctl.controller_diagram import BaselineController, PrioritizedController
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import (
     LevelConfig,
@@ -52,19 +53,24 @@ from drake_prioctl.scenarios import (
     resolved,
 )
 from drake_prioctl.scene import make_model_plant
+from drake_prioctl.station import SimulatedRobot
 from drake_prioctl.systems.safety import SingularityMonitor
+
+CONTROLLERS = (PrioritizedController, BaselineController)
 
 IDC_KP = 900.0  # [1/s^2]
 IDC_KD = 60.0  # [1/s]
 
 
 def _actuation_source(built: BuiltScenario):
-    """The output port that drives the plant's actuation input, whatever system it is."""
+    """The output port that drives the plant's actuation input, whatever system it is: a
+    system of the robot's (a delay line), else the controller's command (`command_source`,
+    the leaf port behind its exported `torque_commanded`)."""
     target = (built.plant, built.plant.get_actuation_input_port().get_index())
-    for (system, index), (source, out) in built.diagram.connection_map().items():
+    for (system, index), (source, out) in built.station.connection_map().items():
         if system is target[0] and index == target[1]:
             return source.get_output_port(out)
-    raise RuntimeError("the plant's actuation input is not connected")
+    return built.controller.command_source
 
 
 def _reference_scene(builder: DiagramBuilder, s: Scenario, q_hold: np.ndarray):
@@ -135,11 +141,24 @@ def _updates_each_tick(system) -> bool:
     )
 
 
+def _diagrams(diagram: Diagram) -> list[Diagram]:
+    """The robot and the controller, the sub-diagrams of `diagram` that hold our systems."""
+    return [s for s in diagram.GetSystems() if isinstance(s, (SimulatedRobot, *CONTROLLERS))]
+
+
+def _leaf_systems(diagram: Diagram) -> list:
+    """The systems of `diagram`, those of the robot and the controller diagrams included."""
+    out = []
+    for system in diagram.GetSystems():
+        out += system.GetSystems() if system in _diagrams(diagram) else [system]
+    return out
+
+
 def python_systems(built: BuiltScenario) -> tuple[int, int]:
     """(Python systems, those of them with a per-tick update) in our diagram, the push source
     excepted (the reference diagram has it too)."""
     systems = updates = 0
-    for system in built.diagram.GetSystems():
+    for system in _leaf_systems(built.diagram):
         if system.get_name() == "pushes" or not type(system).__module__.startswith("drake_prioctl"):
             continue
         systems += 1
@@ -269,7 +288,7 @@ def _controller_updates(built: BuiltScenario, root) -> list:
     supervisor, the sensing path ...) and the singularity monitor's unrestricted one, which
     it also declares as a forced event so that it can be timed here."""
     out = []
-    for system in built.diagram.GetSystems():
+    for system in _leaf_systems(built.diagram):
         if system is built.plant or not _updates_each_tick(system):
             continue
         ctx = system.GetMyContextFromRoot(root)

@@ -357,7 +357,7 @@ def stable_graphviz(dot: str) -> str:
         ids.setdefault(key, str(len(ids)))
         return match.group(1) + ids[key]
 
-    lines = re.sub(r"(digraph _|cluster|\bs)(\d+)", renumber, dot).split("\n")
+    lines = re.sub(r"(digraph _|clusters|cluster|\bs)(\d+)", renumber, dot).split("\n")
     # Edges come in an order that varies between processes: sort each run of edge lines.
     out: list[str] = []
     run: list[str] = []
@@ -379,7 +379,7 @@ def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
     built = build_scenario(load_scenario(name))
     out_dir.mkdir(parents=True, exist_ok=True)
     dot = out_dir / f"{built.scenario.name}.dot"
-    dot.write_text(stable_graphviz(built.diagram.GetGraphvizString(max_depth=1)))
+    dot.write_text(stable_graphviz(built.diagram.GetGraphvizString(max_depth=2)))
     written = [dot]
     if shutil.which("dot"):
         svg = dot.with_suffix(".svg")

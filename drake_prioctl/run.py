@@ -65,10 +65,10 @@ class _Recorder:
         self.progress = progress
         self.duration = duration
         self.wall0 = time.perf_counter()
-        sys = built.systems
         self.diagram = built.diagram
         self.plant = built.plant
-        self.levels = [sys[k] for k in sorted(sys) if k.startswith("level_")]
+        controller = built.controller
+        self.levels = [f"level_{i + 1}_task_error" for i in range(len(controller.tasks))]
         self.audit_every = audit_every
         self.rows = {
             "t": [],
@@ -83,7 +83,9 @@ class _Recorder:
             "safety": [],
             "tau_applied": [],
         }
-        self.sensor = sys.get("ft_sensor")
+        # The run logs the F/T sensor when the controller reads it (a baseline reads none).
+        reads_ft = controller.HasInputPort("ft_generalized_force_measured")
+        self.sensor = built.station.sensor if reads_ft else None
         # The true first contact of the tool (plant's contact results), watched until it comes:
         # the F/T reading crosses a force task's threshold on noise or the tool's own m·a too.
         self.first_tool_contact: float | None = None
@@ -95,7 +97,7 @@ class _Recorder:
             self._tool_geometries = set(
                 self.plant.GetCollisionGeometriesForBody(self.sensor.tool_body)
             )
-        if "residual_tare" in sys:
+        if controller.HasOutputPort("external_torque_estimated_tared"):
             self.rows["r_tared"] = []
         self.errors = [[] for _ in self.levels]
         self.tick_s: list[float] = []
@@ -108,41 +110,40 @@ class _Recorder:
     def _bind(self, root_context) -> None:
         """Look up the ports and subsystem contexts once: the simulator keeps one root context
         for the whole run, so these references stay valid (about 20 µs a tick saved)."""
-        sys = self.built.systems
+        controller, station = self.built.controller, self.built.station
+        controller_ctx = controller.GetMyContextFromRoot(root_context)
+        station_ctx = station.GetMyContextFromRoot(root_context)
 
-        def port(system, name=None):
-            p = system.get_output_port() if name is None else system.GetOutputPort(name)
-            return p, system.GetMyContextFromRoot(root_context)
+        def port(name):
+            """The controller's exported output `name` (None if it has none), and its context."""
+            if not controller.HasOutputPort(name):
+                return None
+            return controller.GetOutputPort(name), controller_ctx
+
+        def measured(name):
+            return station.GetOutputPort(name), station_ctx
 
         self._root = root_context
-        self._limiter = sys.get("limiter")
-        if self._limiter is not None:
-            self._torque = port(self._limiter, "generalized_force_commanded")
-            self._demand = port(self._limiter, "generalized_force_desired")
-            self._limiting = port(self._limiter, "limiting_estimated")
-        else:
-            # A baseline ("controller") has no torque_sum, observer or hierarchy (add_baseline).
-            self._torque = port(sys["torque_sum"] if "torque_sum" in sys else sys["controller"])
-            self._demand = self._torque
-            self._limiting = None
-        monitor = sys.get("singularity")
-        self._sigma = port(monitor, "relative_sigma_estimated") if monitor else None
-        self._events = port(monitor, "singularity_events_estimated") if monitor else None
-        supervisor = sys.get("supervisor")
-        self._safety = port(supervisor, "safety_state_estimated") if supervisor else None
-        self._residual = port(sys["observer"]) if "observer" in sys else None
-        self._truth = port(sys["pushes"], "external_generalized_force")
-        self._force = port(self.sensor, "force_measured") if self.sensor is not None else None
+        # A baseline has no limiter, observer or hierarchy: its command is its demand.
+        self._torque = port("torque_commanded")
+        self._demand = port("torque_desired") or self._torque
+        self._limiting = port("limiting_estimated")
+        self._sigma = port("relative_sigma_estimated")
+        self._events = port("singularity_events_estimated")
+        self._safety = port("safety_state_estimated")
+        self._residual = port("external_torque_estimated")
+        self._truth = measured("external_torque_true")
+        self._force = measured("ft_measured") if self.sensor is not None else None
         if self.sensor is not None:
-            self._contact = port(self.sensor, "contact_generalized_force_measured")
-        self._errors = [port(level, "task_error") for level in self.levels]
-        self._snapshot = port(sys["hierarchy"], "hierarchy") if "hierarchy" in sys else None
+            self._contact = measured("ft_generalized_force_sensed")
+        self._errors = [port(name) for name in self.levels]
+        self._snapshot = port("hierarchy")
         self._plant_ctx = self.plant.GetMyContextFromRoot(root_context)
-        self._applied = (self.plant.get_net_actuation_output_port(), self._plant_ctx)
-        self._tared = port(sys["residual_tare"]) if "residual_tare" in sys else None
-        self._push_source = sys["pushes"]
+        self._applied = measured("torque_measured")
+        self._tared = port("external_torque_estimated_tared")
+        self._push_source = station.pushes
         self._zeros = np.zeros(self.plant.num_velocities())
-        self._contact_results = (self.plant.get_contact_results_output_port(), self._plant_ctx)
+        self._contact_results = measured("contact_results")
 
     def _tool_touches(self) -> bool:
         """Whether any contact of the plant (hydroelastic or point) involves the tool."""
@@ -227,13 +228,13 @@ class _Recorder:
 
 
 def _push_mask(built: BuiltScenario, t: np.ndarray) -> np.ndarray:
-    source = built.systems["pushes"]
+    source = built.station.pushes
     return np.array([bool(source.active(ti)) for ti in t], dtype=bool)
 
 
 def pushes_start(built: BuiltScenario) -> float:
     """When the first push starts (the end of the run when there is none) [s]."""
-    pushes = built.systems["pushes"].pushes
+    pushes = built.station.pushes.pushes
     return min((p.start for p in pushes), default=built.scenario.duration)
 
 
@@ -310,7 +311,7 @@ def _task_metrics(
 
 def push_intervals(built: BuiltScenario) -> list[dict]:
     """The push intervals, overlapping pushes merged, labelled A, B, C, … as in the paper."""
-    spans = sorted((p.start, p.end) for p in built.systems["pushes"].pushes)
+    spans = sorted((p.start, p.end) for p in built.station.pushes.pushes)
     merged: list[list[float]] = []
     for start, end in spans:
         if merged and start <= merged[-1][1]:
@@ -361,10 +362,10 @@ def compute_metrics(
         "controller_tick_us_median": float(np.median(tick_s) * 1e6) if tick_s else 0.0,
         "tasks": [],
     }
-    for k, level in enumerate(built.systems[f"level_{i + 1}"] for i in range(len(s.levels))):
+    for k, tasks in enumerate(built.controller.tasks):
         err = log[f"error_level_{k + 1}"]
         start = 0
-        for task in level.tasks:
+        for task in tasks:
             e = err[:, start : start + task.dim]
             start += task.dim
             metrics["tasks"].append(
@@ -379,7 +380,7 @@ def compute_metrics(
     if firsts:  # interval "I" of Fig 5: the approach to the surface
         metrics["intervals"].insert(0, {"label": "I", "start": 0.0, "end": min(firsts)})
     metrics["observer_estimate"] = None  # a baseline runs no observer
-    if "observer" in built.systems:
+    if built.controller.observer is not None:
         est = np.linalg.norm(log["r"] - log["tau_true"], axis=1)
         metrics["observer_estimate"] = {
             "units": "Nm",
@@ -389,7 +390,7 @@ def compute_metrics(
         }
         contact = log.get("contact", np.zeros_like(log["v"]))
         d = model_disturbance(
-            built.systems["model_plant"],
+            built.controller.model_plant,
             log["q"],
             log["v"],
             log["tau_applied"],
@@ -409,7 +410,7 @@ def compute_metrics(
     q_d = np.asarray(s.nullspace.q_desired)
     dq = np.abs(log["q"] - q_d).max(axis=1)
     per_push = []
-    pushes = built.systems["pushes"].pushes
+    pushes = built.station.pushes.pushes
     starts = sorted({p.start for p in pushes})
     spans = push_intervals(built)
     for i, p in enumerate(pushes):
@@ -447,7 +448,7 @@ def compute_metrics(
     }
     metrics["priority_audit"] = (
         {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
-        if "hierarchy" in built.systems
+        if built.controller.hierarchy is not None
         else None  # a baseline has no hierarchy of eqs 6–15 to audit
     )
     metrics.update(safety_metrics(built, log, singularity_events))
@@ -456,7 +457,7 @@ def compute_metrics(
 
 def effort_of(built: BuiltScenario) -> np.ndarray:
     """The torque limits the run used [Nm], (nv,)."""
-    limiter = built.systems.get("limiter")
+    limiter = built.controller.limiter
     return limiter.effort if limiter is not None else built.plant.GetEffortUpperLimits()
 
 
@@ -484,13 +485,13 @@ def well_conditioned_metrics(
     Issue 7's promise is that these stay within 1 mm (`tolerance`) while a level is singular.
     """
     singular = sorted({int(e["level"]) - 1 for e in events})
-    if not singular or "hierarchy" not in built.systems:
+    if not singular or built.controller.hierarchy is None:
         return []
     s = built.scenario
     t = log["t"]
-    levels = built.systems["hierarchy"].levels
+    levels = built.controller.hierarchy.levels
     measured = well_conditioned_errors(
-        built.systems["model_plant"],
+        built.controller.model_plant,
         levels,
         log["q"],
         {k: log[f"error_level_{k + 1}"] for k in singular},

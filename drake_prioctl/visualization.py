@@ -87,19 +87,23 @@ class PushArrows(LeafSystem):
         return EventStatus.Succeeded()
 
 
-def add_visualization(builder: DiagramBuilder, built_parts: dict, meshcat: Meshcat) -> dict:
-    """Illustration geometry, contact forces and push arrows on `meshcat`."""
-    plant = built_parts["plant"]
-    scene_graph = built_parts["scene_graph"]
+def add_visualization(builder: DiagramBuilder, station, meshcat: Meshcat) -> dict:
+    """Illustration geometry, contact forces and push arrows on `meshcat`, read from the
+    exported ports of `station` (a SimulatedRobot in `builder`)."""
+    query = station.GetOutputPort("query_object")
     visualizer = MeshcatVisualizer.AddToBuilder(
-        builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration)
+        builder, query, meshcat, MeshcatVisualizerParams(role=Role.kIllustration)
     )
     ContactVisualizer.AddToBuilder(
-        builder, plant, meshcat, ContactVisualizerParams(newtons_per_meter=NEWTONS_PER_METRE)
+        builder,
+        station.GetOutputPort("contact_results"),
+        query,
+        meshcat,
+        ContactVisualizerParams(newtons_per_meter=NEWTONS_PER_METRE),
     )
     arrows = builder.AddNamedSystem(
         "push_arrows",
-        PushArrows(plant=plant, pushes=built_parts["pushes"].pushes, meshcat=meshcat),
+        PushArrows(plant=station.plant, pushes=station.pushes.pushes, meshcat=meshcat),
     )
-    builder.Connect(plant.get_state_output_port(), arrows.GetInputPort("state"))
+    builder.Connect(station.GetOutputPort("state_true"), arrows.GetInputPort("state"))
     return {"visualizer": visualizer, "push_arrows": arrows}

@@ -238,10 +238,11 @@ def test_observer_alone_initialises_to_zero():
 
 
 def test_diagram_holds_separate_systems():
-    """The built diagram has the observer, one controller per level and the null-space impedance
-    as separate named systems, wired to the plant."""
+    """The built diagram joins the simulated robot and the controller, which has the observer,
+    one controller per level and the null-space impedance as separate named systems."""
     built = build_scenario(load_scenario("case3"))
-    names = {s.get_name() for s in built.diagram.GetSystems()}
+    assert {s.get_name() for s in built.diagram.GetSystems()} == {"robot", "controller"}
+    names = {s.get_name() for d in (built.station, built.controller) for s in d.GetSystems()}
     assert {
         "observer",
         "level_1",
@@ -258,7 +259,7 @@ def test_diagram_holds_separate_systems():
     assert isinstance(built.systems["observer"], MomentumObserver)
     assert isinstance(built.systems["nullspace"], NullSpaceImpedance)
     assert all(isinstance(built.systems[f"level_{i}"], TaskLevelController) for i in (1, 2))
-    dot = built.diagram.GetGraphvizString(max_depth=1)
+    dot = built.diagram.GetGraphvizString(max_depth=2)
     for name in ("observer", "level_1", "level_2", "nullspace"):
         assert name in dot
 

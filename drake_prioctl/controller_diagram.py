@@ -1,0 +1,631 @@
+"""The prioritized controller–observer as one Diagram, like Drake's InverseDynamicsController.
+
+`PrioritizedController` is built from the controller part of a resolved scenario and the
+controller's model plant; it reads the robot through the ports a robot provides and computes
+only with its model. `BaselineController` gives the comparison controllers the same ports.
+"""
+
+import numpy as np
+from pydrake.math import RollPitchYaw
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import Adder, Multiplexer
+
+from drake_prioctl.baselines.common import refuse_force_tasks
+from drake_prioctl.baselines.impedance import CartesianImpedanceController
+from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
+from drake_prioctl.baselines.monitor import TaskErrorMonitor
+from drake_prioctl.baselines.operational_space import OperationalSpaceController
+from drake_prioctl.errors import ConfigError, HierarchyError
+from drake_prioctl.models import get_robot
+from drake_prioctl.scenarios import Scenario, finite_array
+from drake_prioctl.scene import SENSOR_JOINT, make_model_plant
+from drake_prioctl.systems.controller import (
+    ArmDynamicsSystem,
+    GravityCoriolisCompensation,
+    NullSpaceImpedance,
+    TaskHierarchy,
+    TaskLevelController,
+)
+from drake_prioctl.systems.joint_limits import JointLimitGuard
+from drake_prioctl.systems.observer import MomentumObserver
+from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
+from drake_prioctl.systems.sensing import low_pass_filter
+from drake_prioctl.systems.tare import ResidualTare
+from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
+
+
+def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
+    """Raise a ConfigError if a position target lies beyond the arm's reach.
+
+    The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
+    than at the stretched configuration q = 0; the target is checked on the controlled axes only.
+    """
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.zeros(plant.num_positions()))
+    shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
+    shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
+    reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
+    distance = np.linalg.norm((task.target - shoulder)[task.rows])
+    if distance > reach:
+        raise ConfigError(
+            f"{field}.target",
+            [float(x) for x in task.target],
+            f"a point within reach on axes {task.axes!r}: {distance:.3f} m from the shoulder "
+            f"at {np.round(shoulder, 4).tolist()}, farther than the {reach:.3f} m the point "
+            "can reach",
+        )
+
+
+def check_joint_limits(plant: MultibodyPlant, scenario: Scenario) -> None:
+    """Raise a ConfigError if a joint of q_initial or nullspace.q_desired (resolved) lies beyond
+    the plant's position limits, naming the joint, its value and its range in degrees."""
+    low, high = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for field, q in (
+        ("q_initial", scenario.q_initial),
+        ("nullspace.q_desired", scenario.nullspace.q_desired),
+    ):
+        for k, value in enumerate(q):
+            if not low[k] <= value <= high[k]:
+                raise ConfigError(
+                    f"{field}[{k}]",
+                    float(value),
+                    f"an angle within joint {k + 1}'s limits [{low[k]:.4f}, {high[k]:.4f}] rad "
+                    f"([{np.degrees(low[k]):.1f}, {np.degrees(high[k]):.1f}] deg)",
+                )
+
+
+def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
+    """The task objects of every level, targets filled in from the initial configuration."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, scenario.q_initial)
+    levels = []
+    for i, level in enumerate(scenario.levels):
+        tasks = []
+        for j, cfg in enumerate(level.tasks):
+            field = f"levels[{i}].tasks[{j}]"
+            common = dict(
+                plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
+            )
+            if cfg.kind == "force":
+                tasks.append(
+                    ForceTask(
+                        axes=cfg.axes,
+                        point=cfg.point,
+                        target=finite_array(f"{field}.target", cfg.target, 3),
+                        ki=cfg.ki,
+                        integral_limit=cfg.integral_limit,
+                        contact_threshold=cfg.contact_threshold,
+                        kd_contact=cfg.kd_contact,
+                        integral_band=cfg.integral_band,
+                        **common,
+                    )
+                )
+            elif cfg.kind == "position":
+                probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
+                if cfg.target:
+                    target = finite_array(f"{field}.target", cfg.target, 3)
+                else:
+                    target = probe.frame.CalcPoseInWorld(context) @ probe.point
+                task = PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common)
+                check_reach(plant, scenario, task, field)
+                tasks.append(task)
+            else:
+                probe = OrientationTask(target=np.eye(3), **common)
+                if cfg.target:
+                    rpy = finite_array(f"{field}.target", cfg.target, 3)
+                    target = RollPitchYaw(rpy).ToRotationMatrix().matrix()
+                else:
+                    target = probe.frame.CalcPoseInWorld(context).rotation().matrix()
+                tasks.append(OrientationTask(target=target, **common))
+        levels.append(tasks)
+    return levels
+
+
+def task_bounds(s: Scenario) -> dict[str, float]:
+    """The bounded task commands of `limits` as TaskLevelController arguments (0: none)."""
+    lim = s.limits
+    on = 1.0 if lim.enabled else 0.0
+    return {
+        "max_velocity": on * lim.task_velocity,
+        "max_acceleration": on * lim.task_acceleration,
+        "max_angular_velocity": on * lim.task_angular_velocity,
+        "max_angular_acceleration": on * lim.task_angular_acceleration,
+    }
+
+
+def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
+    """|τ| limit per joint [Nm], (nv,): `limits.effort`, or the model's effort limits."""
+    n = plant.num_velocities()
+    effort = np.asarray(s.limits.effort or plant.GetEffortUpperLimits(), dtype=float)
+    if not np.all(np.isfinite(effort)):
+        raise ConfigError("limits.effort", [], "finite effort limits: the model has none; set them")
+    return np.broadcast_to(effort, (n,)).copy()
+
+
+def singular_start(s: Scenario, systems: dict) -> dict:
+    """The supervisor's start: toward q_d in joint space when a task level is singular at
+    q_initial (relative σ below `hierarchy.singular_start`), else nothing (see SafetySupervisor)."""
+    sigma = min(systems["hierarchy"].reference_sigma)
+    if s.hierarchy.singular_start <= 0.0 or sigma >= s.hierarchy.singular_start:
+        return {}
+    return {"start_toward": s.nullspace.q_desired, "start_sigma": sigma}
+
+
+def null_space_limits(plant: MultibodyPlant, s: Scenario):
+    """The joint-limit potential of the null space (layer 1 of systems/joint_limits.py) as the
+    `joint_limits` argument of NullSpaceImpedance, or None when `limits` turn it off."""
+    lim = s.limits
+    if not (lim.enabled and lim.joint_margin > 0.0):
+        return None
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    return (lower, upper, lim.joint_margin, lim.joint_stiffness, lim.joint_damping)
+
+
+def _has_force(tasks) -> bool:
+    return any(t.kind == "force" for t in tasks)
+
+
+def _state_input(builder: DiagramBuilder, plant: MultibodyPlant) -> OutputPort:
+    """The measured state [q; v], from the exported inputs `position_measured` and
+    `velocity_estimated` (a Multiplexer named "state_estimated")."""
+    mux = builder.AddNamedSystem(
+        "state_estimated", Multiplexer([plant.num_positions(), plant.num_velocities()])
+    )
+    builder.ExportInput(mux.get_input_port(0), "position_measured")
+    builder.ExportInput(mux.get_input_port(1), "velocity_estimated")
+    return mux.get_output_port()
+
+
+class PrioritizedController(Diagram):
+    """The prioritized controller–observer of a resolved scenario (eqs 6–26, §5.4).
+
+    It computes with `model_plant` only (by default `make_model_plant` of the scenario's robot
+    and tool), never with the robot it drives. Its systems are added by name: "dynamics",
+    "hierarchy", "level_1" … "level_{l-1}", "nullspace", "gravity_coriolis", "observer",
+    "torque_sum", and as the scenario asks "limiter", "supervisor", "base_sum", "joint_guard",
+    "guarded_base", "singularity", "residual_tare", "contact_filter".
+
+    .. pydrake_system::
+
+        name: PrioritizedController
+        input_ports:
+        - position_measured
+        - velocity_estimated
+        - torque_applied
+        - torque_measured (with limits, when the command reaches the motors undelayed)
+        - ft_measured (with a tool)
+        - ft_generalized_force_measured (with a tool)
+        output_ports:
+        - torque_commanded
+        - torque_desired
+        - torque_unlimited
+        - external_torque_estimated
+        - level_1_task_error … level_{l-1}_task_error
+        - hierarchy
+        - limiting_estimated (with limits)
+        - safety_state_estimated (with safety)
+        - relative_sigma_estimated (with hierarchy.singular_start > 0)
+        - singularity_events_estimated (with hierarchy.singular_start > 0)
+        - external_torque_estimated_tared (with observer.tare_duration > 0)
+
+    `torque_applied` is the torque the motors applied over the step the measured state closes,
+    which the observer integrates; `ft_measured` the tool's force f_f and
+    `ft_generalized_force_measured` J_fᵀ f_f, which the residual excludes (eq 21).
+    `torque_measured` is the last command the motors received: the rate limit is centred on it
+    when the command reaches them directly; with a delay line (`sensing.command_delay_ticks`)
+    the limiter reads its own output instead, inside (TorqueLimiter's docstring).
+    `torque_desired` is the demand before the limits, `torque_unlimited` the plain sum τ of
+    eq 19 (both equal to `torque_commanded` without limits).
+
+    Attributes: `model_plant`, `tasks` (the task objects of each level), `levels` (their
+    TaskLevelControllers), `hierarchy`, `observer`, `limiter` (or None), `effort`,
+    `command_source` (the leaf output port behind `torque_commanded`) and `systems`, its parts
+    by name with the model under "model_plant".
+    """
+
+    def __init__(self, *, scenario: Scenario, model_plant: MultibodyPlant | None = None):
+        super().__init__()
+        s = scenario
+        if model_plant is None:
+            model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+        plant = model_plant
+        check_joint_limits(plant, s)
+        levels = make_tasks(plant, s)
+        # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level
+        # or a singular start is reported here, before anything is added to the builder.
+        try:
+            task_hierarchy = TaskHierarchy(
+                plant=plant,
+                levels=levels,
+                q_reference=s.q_initial,
+                method=s.hierarchy.method,
+                damping=s.hierarchy.damping,
+                sigma_start=s.hierarchy.singular_start,
+                sigma_end=s.hierarchy.singular_end,
+            )
+        except HierarchyError as e:
+            q = [round(float(x), 4) for x in s.q_initial]
+            raise HierarchyError(
+                f"at q_initial = {q}: {e} (scenario fields hierarchy.damping, "
+                "hierarchy.singular_start)"
+            ) from e
+        if any(_has_force(t) for t in levels) and not plant.HasJointNamed(SENSOR_JOINT):
+            raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
+        builder = DiagramBuilder()
+        n = plant.num_velocities()
+        systems: dict[str, object] = {"model_plant": model_plant}
+        self._s, self._builder, self._systems = s, builder, systems
+        effort = effort_limits(plant, s)
+        # Each torque term (the levels, the null space) gets an equal share of what gravity and
+        # Coriolis leave of the limits: their sum, the demand, stays within the limits.
+        bounded = s.limits.enabled and s.limits.term_bound
+        share = dict(torque_limit=effort if bounded else None, torque_share=1.0 / (len(levels) + 1))
+        needs_M_dot = s.observer.discretisation == "trapezoidal" or len(levels) >= 2
+        dynamics = self._add(
+            "dynamics",
+            ArmDynamicsSystem(plant=plant, with_M_dot=needs_M_dot, stack=task_hierarchy.stack),
+        )
+        hierarchy = self._add("hierarchy", task_hierarchy)
+        observer = self._add(
+            "observer",
+            MomentumObserver(
+                num_velocities=n,
+                gain=s.observer.gain,
+                time_step=s.time_step,
+                discretisation=s.observer.discretisation,
+            ),
+        )
+        residual = observer.get_output_port()
+        level_systems = []
+        for i, tasks in enumerate(levels):
+            level = self._add(
+                f"level_{i + 1}",
+                TaskLevelController(
+                    level=i,
+                    tasks=tasks,
+                    num_velocities=n,
+                    compensate=s.observer.compensate,
+                    time_step=s.time_step,
+                    singular_damping=s.hierarchy.singular_damping,
+                    **task_bounds(s),
+                    **share,
+                    slow_sigma=5.0 * s.hierarchy.singular_start,
+                ),
+            )
+            builder.Connect(residual, level.GetInputPort("external_generalized_force_estimated"))
+            level_systems.append(level)
+        nullspace = self._add(
+            "nullspace",
+            NullSpaceImpedance(
+                q_desired=s.nullspace.q_desired,
+                stiffness=s.nullspace.stiffness,
+                damping=s.nullspace.damping,
+                **share,
+                joint_limits=null_space_limits(plant, s),
+            ),
+        )
+        compensation = self._add("gravity_coriolis", GravityCoriolisCompensation(num_velocities=n))
+        torque_sources = [*level_systems, nullspace, compensation]
+        total = self._add("torque_sum", Adder(len(torque_sources), n))
+        for k, source in enumerate(torque_sources):
+            builder.Connect(
+                source.GetOutputPort("generalized_force_commanded"), total.get_input_port(k)
+            )
+        for reader in torque_sources[:-1]:  # the levels and the null space
+            builder.Connect(hierarchy.GetOutputPort("hierarchy"), reader.GetInputPort("hierarchy"))
+        for reader in (hierarchy, observer, compensation):
+            builder.Connect(
+                dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics")
+            )
+        state = _state_input(builder, plant)
+        builder.Connect(state, dynamics.GetInputPort("state_estimated"))
+        builder.ExportInput(observer.GetInputPort("actuation_measured"), "torque_applied")
+        if plant.HasJointNamed(SENSOR_JOINT):
+            self._connect_sensor(level_systems, levels, observer)
+        command = self._add_limiter(len(levels), state, effort)
+        builder.ExportOutput(command, "torque_commanded")
+        limiter = systems.get("limiter")
+        demand = limiter.GetOutputPort("generalized_force_desired") if limiter else command
+        builder.ExportOutput(demand, "torque_desired")
+        builder.ExportOutput(total.get_output_port(), "torque_unlimited")
+        builder.ExportOutput(residual, "external_torque_estimated")
+        for i, level in enumerate(level_systems):
+            builder.ExportOutput(level.GetOutputPort("task_error"), f"level_{i + 1}_task_error")
+        builder.ExportOutput(hierarchy.GetOutputPort("hierarchy"), "hierarchy")
+        if limiter is not None:
+            builder.ExportOutput(limiter.GetOutputPort("limiting_estimated"), "limiting_estimated")
+        if "supervisor" in systems:
+            builder.ExportOutput(
+                systems["supervisor"].GetOutputPort("safety_state_estimated"),
+                "safety_state_estimated",
+            )
+        if s.hierarchy.singular_start > 0:
+            monitor = self._add(
+                "singularity",
+                SingularityMonitor(
+                    num_levels=len(levels),
+                    threshold=s.hierarchy.singular_start,
+                    time_step=s.time_step,
+                ),
+            )
+            builder.Connect(hierarchy.GetOutputPort("hierarchy"), monitor.GetInputPort("hierarchy"))
+            for name in ("relative_sigma_estimated", "singularity_events_estimated"):
+                builder.ExportOutput(monitor.GetOutputPort(name), name)
+        if s.observer.tare_duration > 0:
+            tare = self._add(
+                "residual_tare",
+                ResidualTare(
+                    num_velocities=n, duration=s.observer.tare_duration, time_step=s.time_step
+                ),
+            )
+            builder.Connect(residual, tare.get_input_port())
+            builder.ExportOutput(tare.get_output_port(), "external_torque_estimated_tared")
+        builder.BuildInto(self)
+        self.set_name("controller")
+        del self._builder
+        self.model_plant = model_plant
+        self.levels = level_systems
+        self.tasks = levels
+        self.hierarchy = hierarchy
+        self.observer = observer
+        self.limiter = limiter
+        self.effort = effort
+        self.command_source = command  # the leaf port behind `torque_commanded`
+        self.systems = systems
+
+    def _add(self, name: str, system):
+        self._systems[name] = self._builder.AddNamedSystem(name, system)
+        return system
+
+    def _connect_sensor(self, level_systems, levels, observer) -> None:
+        """The F/T inputs: f_f to the force levels, J_fᵀ f_f (low-passed with
+        `observer.contact_cutoff_hz`) to the observer, which excludes the intentional contact
+        from the residual (eq 21)."""
+        s, builder = self._s, self._builder
+        contact_inputs = [observer.GetInputPort("contact_generalized_force_measured")]
+        if s.observer.contact_cutoff_hz > 0:
+            contact_filter = self._add(
+                "contact_filter",
+                low_pass_filter(
+                    size=observer.GetInputPort("contact_generalized_force_measured").size(),
+                    cutoff_hz=s.observer.contact_cutoff_hz,
+                    time_step=s.time_step,
+                    field="observer.contact_cutoff_hz",
+                ),
+            )
+            builder.Connect(contact_filter.get_output_port(), contact_inputs[0])
+            contact_inputs = [contact_filter.get_input_port()]
+        builder.ExportInput(contact_inputs[0], "ft_generalized_force_measured")
+        force_inputs = [
+            level.GetInputPort("force_measured")
+            for level, tasks in zip(level_systems, levels, strict=True)
+            if _has_force(tasks)
+        ]
+        if force_inputs:
+            builder.ExportInput(force_inputs[0], "ft_measured")
+            for port in force_inputs[1:]:
+                builder.ConnectInput("ft_measured", port)
+
+    def _add_limiter(self, num_levels: int, state: OutputPort, effort: np.ndarray) -> OutputPort:
+        """The torque limiter ("limiter") between the controller's terms and the motors; returns
+        the command port.
+
+        Its base is the gravity–Coriolis compensation (plus the §5.4 fallback of
+        `_add_supervisor`, which reads the measured `state`, and the joint guard), its shed-able
+        terms the levels and then the null space. Its rate limit refers to the last command sent
+        toward the motors: the exported `torque_measured` when the command reaches them
+        directly, its own output when a delay line takes it. With `limits.enabled: false` the
+        plain sum is the command.
+        """
+        s, builder, systems = self._s, self._builder, self._systems
+        total = systems["torque_sum"]
+        if not s.limits.enabled:
+            return total.get_output_port()
+        n = len(effort)
+        limiter = self._add(
+            "limiter",
+            TorqueLimiter(
+                num_velocities=n,
+                num_terms=num_levels + 1,
+                effort=effort,
+                rate=np.broadcast_to(np.asarray(s.limits.rate, dtype=float) * 1e3, (n,)),
+                time_step=s.time_step,
+            ),
+        )
+        base = systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded")
+        if s.safety.enabled:
+            base = self._add_supervisor(state, effort, limiter)
+        base = self._add_joint_guard(effort, base)
+        builder.Connect(base, limiter.GetInputPort("base_generalized_force_commanded"))
+        terms = [systems[f"level_{i + 1}"] for i in range(num_levels)] + [systems["nullspace"]]
+        for k, term in enumerate(terms):
+            builder.Connect(
+                term.GetOutputPort("generalized_force_commanded"),
+                limiter.GetInputPort(f"term_{k + 1}_generalized_force_commanded"),
+            )
+        command = limiter.GetOutputPort("generalized_force_commanded")
+        # The rate box is centred on the last command sent. With a delay line that is the
+        # limiter's own output, which the line samples in the same update; the motors' torque
+        # would be the command of k ticks before, and a box around a stale torque clips every
+        # tick and, fed back through the delay, sustains a limit cycle (TorqueLimiter).
+        if s.sensing.command_delay_ticks > 0:
+            builder.Connect(command, limiter.GetInputPort("torque_sent"))
+        else:
+            builder.ExportInput(limiter.GetInputPort("torque_sent"), "torque_measured")
+        return command
+
+    def _add_supervisor(self, state: OutputPort, effort, limiter) -> OutputPort:
+        """The §5.4 SafetySupervisor ("supervisor"): it weights the limiter's task terms and
+        adds its fallback impedance to the never-shed base ("base_sum" = compensation +
+        fallback), whose output port is returned. It reads the measured `state`; the joint
+        limits it knows are the controller model's."""
+        s, builder, systems = self._s, self._builder, self._systems
+        n = len(effort)
+        model = systems["model_plant"]
+        sup = s.safety
+        supervisor = self._add(
+            "supervisor",
+            SafetySupervisor(
+                num_velocities=n,
+                effort=effort,
+                engage=sup.engage,
+                release=sup.release,
+                dwell=sup.dwell,
+                blend=sup.blend,
+                stiffness=np.broadcast_to(np.asarray(sup.stiffness, dtype=float), (n,)),
+                damping=sup.damping,
+                time_step=s.time_step,
+                position_limits=(model.GetPositionLowerLimits(), model.GetPositionUpperLimits()),
+                **singular_start(s, systems),
+            ),
+        )
+        builder.Connect(state, supervisor.GetInputPort("state_estimated"))
+        builder.Connect(
+            systems["observer"].get_output_port(),
+            supervisor.GetInputPort("external_generalized_force_estimated"),
+        )
+        builder.Connect(
+            supervisor.GetOutputPort("task_weight_commanded"),
+            limiter.GetInputPort("task_weight_commanded"),
+        )
+        base = self._add("base_sum", Adder(2, n))
+        builder.Connect(
+            systems["gravity_coriolis"].GetOutputPort("generalized_force_commanded"),
+            base.get_input_port(0),
+        )
+        builder.Connect(
+            supervisor.GetOutputPort("generalized_force_commanded"), base.get_input_port(1)
+        )
+        return base.get_output_port()
+
+    def _add_joint_guard(self, effort, base: OutputPort) -> OutputPort:
+        """The JointLimitGuard ("joint_guard", layer 2 of systems/joint_limits.py) added to the
+        limiter's never-shed `base` ("guarded_base"); returns the output port of the sum, or
+        `base` unchanged when `limits.guard_margin` is 0."""
+        s, builder, systems = self._s, self._builder, self._systems
+        lim = s.limits
+        if lim.guard_margin <= 0.0 or lim.guard_torque <= 0.0:
+            return base
+        plant = systems["model_plant"]
+        guard = self._add(
+            "joint_guard",
+            JointLimitGuard(
+                lower=plant.GetPositionLowerLimits(),
+                upper=plant.GetPositionUpperLimits(),
+                margin=lim.guard_margin,
+                peak=lim.guard_torque * effort,
+            ),
+        )
+        builder.Connect(systems["dynamics"].GetOutputPort("arm_dynamics"), guard.get_input_port())
+        total = self._add("guarded_base", Adder(2, plant.num_velocities()))
+        builder.Connect(base, total.get_input_port(0))
+        builder.Connect(guard.get_output_port(), total.get_input_port(1))
+        return total.get_output_port()
+
+
+def make_baseline(plant: MultibodyPlant, scenario: Scenario, levels):
+    """The baseline system of `scenario.controller` (not "prioritized"), with its gains mapped
+    from the scenario's (equivalent stiffness, see the README and each class)."""
+    s = scenario
+    null = s.nullspace
+    posture = dict(q_desired=null.q_desired, stiffness=null.stiffness, damping=null.damping)
+    if s.controller in ("osc", "osc_strict"):
+        return OperationalSpaceController(
+            plant=plant, levels=levels, strict=s.controller == "osc_strict", **posture
+        )
+    if s.controller == "impedance":
+        return CartesianImpedanceController(
+            plant=plant, levels=levels, q_reference=s.q_initial, **posture
+        )
+    first = levels[0]
+    return JointPdInverseDynamics(
+        plant=plant,
+        q_desired=s.nullspace.q_desired,
+        kp=float(np.mean(np.concatenate([t.kp for t in first]))),
+        kd=float(np.mean(np.concatenate([t.kd for t in first]))),
+    )
+
+
+class BaselineController(Diagram):
+    """A comparison controller (`scenario.controller`, not "prioritized") behind the ports of
+    PrioritizedController, so that runs log and measure every controller alike.
+
+    "controller" computes with the nominal model (it never reads the simulated robot's
+    `robot_errors`); one TaskErrorMonitor per level ("task_error_i") gives the task errors.
+    No observer: the baselines do not estimate the pushes; no torque limiter (the robot still
+    clamps at its effort limits).
+
+    .. pydrake_system::
+
+        name: BaselineController
+        input_ports:
+        - position_measured
+        - velocity_estimated
+        output_ports:
+        - torque_commanded
+        - level_1_task_error … level_{l-1}_task_error
+
+    Attributes as PrioritizedController's: `model_plant`, `tasks`, `levels` (the monitors),
+    `hierarchy`, `observer` and `limiter` (None), `effort` (the model's effort limits),
+    `command_source` and `systems` (the monitors also as "level_i").
+    """
+
+    def __init__(self, *, scenario: Scenario, model_plant: MultibodyPlant | None = None):
+        super().__init__()
+        s = scenario
+        if model_plant is None:
+            model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+        model = model_plant
+        check_joint_limits(model, s)
+        levels = make_tasks(model, s)
+        refuse_force_tasks(s.controller, levels)
+        builder = DiagramBuilder()
+        controller = builder.AddNamedSystem("controller", make_baseline(model, s, levels))
+        systems: dict[str, object] = {"controller": controller, "model_plant": model}
+        state = _state_input(builder, model)
+        monitors = []
+        for i, tasks in enumerate(levels):
+            monitor = builder.AddNamedSystem(
+                f"task_error_{i + 1}", TaskErrorMonitor(plant=model, tasks=tasks)
+            )
+            builder.Connect(state, monitor.GetInputPort("state_estimated"))
+            builder.ExportOutput(monitor.GetOutputPort("task_error"), f"level_{i + 1}_task_error")
+            systems[f"level_{i + 1}"] = monitor
+            monitors.append(monitor)
+        builder.Connect(state, controller.GetInputPort("state_estimated"))
+        command = controller.GetOutputPort("generalized_force_commanded")
+        builder.ExportOutput(command, "torque_commanded")
+        builder.BuildInto(self)
+        self.set_name("controller")
+        self.model_plant = model
+        self.levels = monitors
+        self.tasks = levels
+        self.hierarchy = None
+        self.observer = None
+        self.limiter = None
+        self.effort = model.GetEffortUpperLimits()
+        self.command_source = command  # the leaf port behind `torque_commanded`
+        self.systems = systems
+
+
+def make_controller(scenario: Scenario, model_plant: MultibodyPlant | None = None) -> Diagram:
+    """The controller diagram of the resolved `scenario.controller`."""
+    if scenario.controller == "prioritized":
+        return PrioritizedController(scenario=scenario, model_plant=model_plant)
+    return BaselineController(scenario=scenario, model_plant=model_plant)
+
+
+__all__ = [
+    "BaselineController",
+    "PrioritizedController",
+    "check_joint_limits",
+    "check_reach",
+    "effort_limits",
+    "make_baseline",
+    "make_controller",
+    "make_tasks",
+    "null_space_limits",
+    "singular_start",
+    "task_bounds",
+]
