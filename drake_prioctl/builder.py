@@ -84,9 +84,9 @@ def add_controller(
     `plant` is the simulated robot; the controller computes with `model_plant`, a standalone
     plant of the nominal robot (by default `make_model_plant` of the scenario's robot and tool),
     never with `plant`: the simulated robot's `robot_errors` stay unknown to it. Returns the
-    systems by name: "controller" and, for reading their parameters (their ports are inside the
-    controller diagram: connect to its exported ports), its parts ("observer", "level_1", …)
-    and the interface's ("ft_sensor", "joint_sensing", …), with the model under "model_plant".
+    systems by name: the PrioritizedController under "controller_diagram" (connect loggers to
+    its exported ports) and, for reading their parameters, its parts ("observer", "level_1",
+    …) and the interface's ("ft_sensor", "joint_sensing", …), the model under "model_plant".
     """
     s = resolved(scenario)
     controller = PrioritizedController(scenario=s, model_plant=model_plant)
@@ -94,6 +94,7 @@ def add_controller(
 
 
 def _add_connected(builder, plant, s: Scenario, controller: Diagram) -> dict[str, object]:
+    """`controller` added to `builder` and connected to `plant` through the robot interface."""
     systems: dict[str, object] = {}
     ports, command_inputs = add_robot_interface(builder, plant, s, systems)
     builder.AddSystem(controller)
@@ -107,9 +108,7 @@ def add_selected_controller(
     """The scenario's `controller` wired onto `plant`: `add_controller` for "prioritized",
     else `add_baseline`."""
     s = resolved(scenario)
-    if s.controller == "prioritized":
-        return add_controller(builder, plant, s)
-    return add_baseline(builder, plant, s)
+    return _add_connected(builder, plant, s, make_controller(s))
 
 
 def add_baseline(

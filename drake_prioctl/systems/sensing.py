@@ -45,7 +45,7 @@ class JointSensing(LeafSystem):
     and adds one tick of lag (measured). Here the whole measurement is taken in one update, and
     the controller, evaluated when the plant takes its next step, reads it with no added delay.
     The observer, which updates after that step, reads it one tick later; the builder gives it
-    the torque and the contact of that same earlier step (see builder.add_sensing).
+    the torque and the contact of that same earlier step (see station.add_sensing).
 
     .. pydrake_system::
 
