@@ -8,8 +8,8 @@ only with its model. `BaselineController` gives the comparison controllers the s
 import numpy as np
 from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import Adder, Multiplexer
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, OutputPort
+from pydrake.systems.primitives import Adder
 
 from drake_prioctl.baselines.common import refuse_force_tasks
 from drake_prioctl.baselines.impedance import CartesianImpedanceController
@@ -166,15 +166,48 @@ def _has_force(tasks) -> bool:
     return any(t.kind == "force" for t in tasks)
 
 
+class StateJoin(LeafSystem):
+    """[q; v] from the two signals a robot reports, for the systems that read the state.
+
+    Its output depends on its inputs alone. Drake's Multiplexer declares its output on every
+    source of its context; fed from the plant's state it was invalidated within a step, and the
+    controller's whole tick was computed twice.
+
+    .. pydrake_system::
+
+        name: StateJoin
+        input_ports:
+        - position_measured
+        - velocity_estimated
+        output_ports:
+        - state_estimated
+    """
+
+    def __init__(self, *, num_positions: int, num_velocities: int):
+        super().__init__()
+        self._q = self.DeclareVectorInputPort("position_measured", int(num_positions))
+        self._v = self.DeclareVectorInputPort("velocity_estimated", int(num_velocities))
+        self.DeclareVectorOutputPort(
+            "state_estimated",
+            int(num_positions) + int(num_velocities),
+            self._calc,
+            {self.input_port_ticket(p.get_index()) for p in (self._q, self._v)},
+        )
+
+    def _calc(self, context, output) -> None:
+        output.SetFromVector(np.concatenate([self._q.Eval(context), self._v.Eval(context)]))
+
+
 def _state_input(builder: DiagramBuilder, plant: MultibodyPlant) -> OutputPort:
     """The measured state [q; v], from the exported inputs `position_measured` and
-    `velocity_estimated` (a Multiplexer named "state_estimated")."""
-    mux = builder.AddNamedSystem(
-        "state_estimated", Multiplexer([plant.num_positions(), plant.num_velocities()])
+    `velocity_estimated` (a StateJoin named "state_estimated")."""
+    join = builder.AddNamedSystem(
+        "state_estimated",
+        StateJoin(num_positions=plant.num_positions(), num_velocities=plant.num_velocities()),
     )
-    builder.ExportInput(mux.get_input_port(0), "position_measured")
-    builder.ExportInput(mux.get_input_port(1), "velocity_estimated")
-    return mux.get_output_port()
+    builder.ExportInput(join.GetInputPort("position_measured"), "position_measured")
+    builder.ExportInput(join.GetInputPort("velocity_estimated"), "velocity_estimated")
+    return join.get_output_port()
 
 
 class PrioritizedController(Diagram):
@@ -619,6 +652,7 @@ def make_controller(scenario: Scenario, model_plant: MultibodyPlant | None = Non
 __all__ = [
     "BaselineController",
     "PrioritizedController",
+    "StateJoin",
     "check_joint_limits",
     "check_reach",
     "effort_limits",

@@ -8,8 +8,8 @@ to drive a user's own plant.
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, OutputPort
-from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay, ZeroOrderHold
+from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, LeafSystem, OutputPort
+from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
 
 from drake_prioctl.robot_errors import friction_arrays
 from drake_prioctl.scenarios import Scenario
@@ -18,6 +18,42 @@ from drake_prioctl.systems.friction import JointFriction
 from drake_prioctl.systems.pushes import Push, PushSource
 from drake_prioctl.systems.sensing import JitteredDelay, JointSensing
 from drake_prioctl.systems.sensor import ForceTorqueSensor
+
+
+class StateSplit(LeafSystem):
+    """The measured state [q; v] as the two signals a robot reports.
+
+    Its outputs depend on its input alone. Drake's Demultiplexer declares its outputs on every
+    source of its context; fed from the plant's state it was invalidated within a step, and the
+    controller's whole tick was computed twice.
+
+    .. pydrake_system::
+
+        name: StateSplit
+        input_ports:
+        - state
+        output_ports:
+        - position_measured
+        - velocity_estimated
+    """
+
+    def __init__(self, *, num_positions: int, num_velocities: int):
+        super().__init__()
+        nq = int(num_positions)
+        self._state_input = self.DeclareVectorInputPort("state", nq + int(num_velocities))
+        ticket = {self.input_port_ticket(self._state_input.get_index())}
+        self.DeclareVectorOutputPort(
+            "position_measured",
+            nq,
+            lambda c, o: o.SetFromVector(self._state_input.Eval(c)[:nq]),
+            ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "velocity_estimated",
+            int(num_velocities),
+            lambda c, o: o.SetFromVector(self._state_input.Eval(c)[nq:]),
+            ticket,
+        )
 
 
 def sensing_is_ideal(s: Scenario) -> bool:
@@ -165,7 +201,8 @@ def add_robot_interface(
     """
     state = add_sensing(builder, plant, s, systems)
     split = builder.AddNamedSystem(
-        "state_split", Demultiplexer([plant.num_positions(), plant.num_velocities()])
+        "state_split",
+        StateSplit(num_positions=plant.num_positions(), num_velocities=plant.num_velocities()),
     )
     builder.Connect(state, split.get_input_port())
     ports: dict[str, OutputPort] = {
@@ -324,6 +361,7 @@ class SimulatedRobot(Diagram):
 
 __all__ = [
     "SimulatedRobot",
+    "StateSplit",
     "add_actuation",
     "add_ft_sensor",
     "add_joint_friction",
