@@ -8,8 +8,8 @@ only with its model. `BaselineController` gives the comparison controllers the s
 import numpy as np
 from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, OutputPort
-from pydrake.systems.primitives import Adder
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import Adder, Selector, SelectorParams
 
 from drake_prioctl.baselines.common import refuse_force_tasks
 from drake_prioctl.baselines.impedance import CartesianImpedanceController
@@ -166,45 +166,29 @@ def _has_force(tasks) -> bool:
     return any(t.kind == "force" for t in tasks)
 
 
-class StateJoin(LeafSystem):
-    """[q; v] from the two signals a robot reports, for the systems that read the state.
-
-    Its output depends on its inputs alone. Drake's Multiplexer declares its output on every
-    source of its context; fed from the plant's state it was invalidated within a step, and the
-    controller's whole tick was computed twice.
-
-    .. pydrake_system::
-
-        name: StateJoin
-        input_ports:
-        - position_measured
-        - velocity_estimated
-        output_ports:
-        - state_estimated
-    """
-
-    def __init__(self, *, num_positions: int, num_velocities: int):
-        super().__init__()
-        self._q = self.DeclareVectorInputPort("position_measured", int(num_positions))
-        self._v = self.DeclareVectorInputPort("velocity_estimated", int(num_velocities))
-        self.DeclareVectorOutputPort(
-            "state_estimated",
-            int(num_positions) + int(num_velocities),
-            self._calc,
-            {self.input_port_ticket(p.get_index()) for p in (self._q, self._v)},
-        )
-
-    def _calc(self, context, output) -> None:
-        output.SetFromVector(np.concatenate([self._q.Eval(context), self._v.Eval(context)]))
-
-
 def _state_input(builder: DiagramBuilder, plant: MultibodyPlant) -> OutputPort:
     """The measured state [q; v], from the exported inputs `position_measured` and
-    `velocity_estimated` (a StateJoin named "state_estimated")."""
-    join = builder.AddNamedSystem(
-        "state_estimated",
-        StateJoin(num_positions=plant.num_positions(), num_velocities=plant.num_velocities()),
-    )
+    `velocity_estimated` ("state_estimated", a Selector: its output depends on its inputs
+    alone, where a Multiplexer's depends on every source of its context and had the whole
+    tick computed twice a step)."""
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    params = SelectorParams()
+    inputs = []
+    for name, size in (("position_measured", nq), ("velocity_estimated", nv)):
+        port = SelectorParams.InputPortParams()
+        port.name, port.size = name, size
+        inputs.append(port)
+    output = SelectorParams.OutputPortParams()
+    output.name = "state_estimated"
+    selections = []
+    for index, size in enumerate((nq, nv)):
+        for offset in range(size):
+            s = SelectorParams.OutputSelection()
+            s.input_port_index, s.input_offset = index, offset
+            selections.append(s)
+    output.selections = selections
+    params.inputs, params.outputs = inputs, [output]
+    join = builder.AddNamedSystem("state_estimated", Selector(params))
     builder.ExportInput(join.GetInputPort("position_measured"), "position_measured")
     builder.ExportInput(join.GetInputPort("velocity_estimated"), "velocity_estimated")
     return join.get_output_port()
@@ -652,7 +636,6 @@ def make_controller(scenario: Scenario, model_plant: MultibodyPlant | None = Non
 __all__ = [
     "BaselineController",
     "PrioritizedController",
-    "StateJoin",
     "check_joint_limits",
     "check_reach",
     "effort_limits",

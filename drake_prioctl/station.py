@@ -8,8 +8,13 @@ to drive a user's own plant.
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, LeafSystem, OutputPort
-from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
+from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, OutputPort
+from pydrake.systems.primitives import (
+    DiscreteTimeDelay,
+    Selector,
+    SelectorParams,
+    ZeroOrderHold,
+)
 
 from drake_prioctl.robot_errors import friction_arrays
 from drake_prioctl.scenarios import Scenario
@@ -20,40 +25,43 @@ from drake_prioctl.systems.sensing import JitteredDelay, JointSensing
 from drake_prioctl.systems.sensor import ForceTorqueSensor
 
 
-class StateSplit(LeafSystem):
-    """The measured state [q; v] as the two signals a robot reports.
+def state_split(*, num_positions: int, num_velocities: int) -> Selector:
+    """A system that splits the state [q; v] into the two signals a robot reports,
+    `position_measured` and `velocity_estimated`.
 
-    Its outputs depend on its input alone. Drake's Demultiplexer declares its outputs on every
-    source of its context; fed from the plant's state it was invalidated within a step, and the
-    controller's whole tick was computed twice.
-
-    .. pydrake_system::
-
-        name: StateSplit
-        input_ports:
-        - state
-        output_ports:
-        - position_measured
-        - velocity_estimated
+    Drake's Selector: its outputs depend on its input alone. A Demultiplexer's depend on every
+    source of its context; fed from the plant's state they were invalidated within a step, and
+    the controller's whole tick was computed twice.
     """
+    params = SelectorParams()
+    params.inputs = [_input_params("state", num_positions + num_velocities)]
+    params.outputs = [
+        _output_params("position_measured", [(0, k) for k in range(num_positions)]),
+        _output_params(
+            "velocity_estimated", [(0, num_positions + k) for k in range(num_velocities)]
+        ),
+    ]
+    return Selector(params)
 
-    def __init__(self, *, num_positions: int, num_velocities: int):
-        super().__init__()
-        nq = int(num_positions)
-        self._state_input = self.DeclareVectorInputPort("state", nq + int(num_velocities))
-        ticket = {self.input_port_ticket(self._state_input.get_index())}
-        self.DeclareVectorOutputPort(
-            "position_measured",
-            nq,
-            lambda c, o: o.SetFromVector(self._state_input.Eval(c)[:nq]),
-            ticket,
-        )
-        self.DeclareVectorOutputPort(
-            "velocity_estimated",
-            int(num_velocities),
-            lambda c, o: o.SetFromVector(self._state_input.Eval(c)[nq:]),
-            ticket,
-        )
+
+def _input_params(name: str, size: int) -> SelectorParams.InputPortParams:
+    port = SelectorParams.InputPortParams()
+    port.name, port.size = name, int(size)
+    return port
+
+
+def _output_params(name: str, selections) -> SelectorParams.OutputPortParams:
+    """An output of a Selector: element k is input `selections[k][0]` at offset
+    `selections[k][1]`."""
+    port = SelectorParams.OutputPortParams()
+    port.name = name
+    chosen = []
+    for index, offset in selections:
+        s = SelectorParams.OutputSelection()
+        s.input_port_index, s.input_offset = int(index), int(offset)
+        chosen.append(s)
+    port.selections = chosen
+    return port
 
 
 def sensing_is_ideal(s: Scenario) -> bool:
@@ -202,7 +210,7 @@ def add_robot_interface(
     state = add_sensing(builder, plant, s, systems)
     split = builder.AddNamedSystem(
         "state_split",
-        StateSplit(num_positions=plant.num_positions(), num_velocities=plant.num_velocities()),
+        state_split(num_positions=plant.num_positions(), num_velocities=plant.num_velocities()),
     )
     builder.Connect(state, split.get_input_port())
     ports: dict[str, OutputPort] = {
@@ -361,7 +369,6 @@ class SimulatedRobot(Diagram):
 
 __all__ = [
     "SimulatedRobot",
-    "StateSplit",
     "add_actuation",
     "add_ft_sensor",
     "add_joint_friction",
@@ -371,5 +378,6 @@ __all__ = [
     "add_sensing",
     "observer_sample",
     "sensing_is_ideal",
+    "state_split",
     "tick_delay",
 ]
