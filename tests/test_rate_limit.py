@@ -6,12 +6,14 @@ impedance when the loop fails without a push (sustained limiting, joint velocity
 """
 
 import inspect
+import textwrap
 
 import numpy as np
 import pytest
 
-from drake_prioctl import builder as builder_module
+from drake_prioctl import controller_diagram
 from drake_prioctl import run as run_module
+from drake_prioctl.controller_diagram import PrioritizedController
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
 from drake_prioctl.run import engagement_event, simulate
@@ -250,28 +252,20 @@ def test_iiwa_holds_with_one_tick_of_delay():
     assert metrics["safety"]["events"] == []
 
 
-def test_watchdog_catches_the_stale_rate_box():
+def test_watchdog_catches_the_stale_rate_box(monkeypatch):
     """With the rate box centred on the plant's delayed actuation and the delay line starting
     at zero torque (the defect as it was, rebuilt here), the loop swings from the start; the
     watchdog latches a sustained-limiting fault and the joint impedance holds the flange within
     3 cm, where it swung by 13 cm."""
-    source = inspect.getsource(builder_module.add_limiter)
-    stale = source.replace(
-        "command if s.sensing.command_delay_ticks > 0 else plant.get_net_actuation_output_port()",
-        "plant.get_net_actuation_output_port()",
-    )
+    source = textwrap.dedent(inspect.getsource(PrioritizedController._add_limiter))
+    stale = source.replace("if s.sensing.command_delay_ticks > 0:", "if False:")
     assert stale != source
-    namespace = dict(vars(builder_module))
+    namespace = dict(vars(controller_diagram))
     exec(stale, namespace)
-    original = builder_module.add_limiter
-    builder_module.add_limiter = namespace["add_limiter"]
-    run_module.start_command_lines = lambda built, context: None
-    try:
-        s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=1")
-        metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
-    finally:
-        builder_module.add_limiter = original
-        run_module.start_command_lines = builder_module.start_command_lines
+    monkeypatch.setattr(PrioritizedController, "_add_limiter", namespace["_add_limiter"])
+    monkeypatch.setattr(run_module, "start_command_lines", lambda built, context: None)
+    s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=1")
+    metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
     events = metrics["safety"]["events"]
     assert [e["kind"] for e in events] == ["loop_fault"]
     assert events[0]["reason"] == "sustained_limiting" and events[0]["t"] < 0.35
