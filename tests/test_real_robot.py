@@ -357,18 +357,20 @@ def test_case3_real_done_when():
 
 
 def test_first_contact_is_the_tools_true_contact_not_the_sensors_start_transient():
-    """On case1_real with sensor.seed=3 the F/T reading passes the 0.5 N contact threshold in the
-    first 20 ms (noise and the tool's m·a as the arm sets off), long before the tool reaches the
+    """On case1_real with a noisier, unfiltered F/T reading (0.25 N, no low-pass) the reading
+    passes the 0.5 N contact threshold in the first 20 ms, long before the tool reaches the
     panel; the metric's first contact is the tool's true one, from the plant's contact results,
-    and the measured crossing is kept beside it."""
-    scenario = apply_overrides(load_scenario("case1_real"), [parse_assignment("sensor.seed=3")])
+    and the measured crossing is kept beside it. (The shipped sensor with seed 3 crossed it too,
+    from the start-up fall the delay line caused; the line now starts with the first command.)"""
+    sets = ["sensor.seed=3", "sensor.noise_std=0.25", "sensor.cutoff_hz=0.0"]
+    scenario = apply_overrides(load_scenario("case1_real"), [parse_assignment(a) for a in sets])
     metrics, log = simulate(scenario, duration=1.2, figures=False, replay=False)
     (force,) = [t for t in metrics["tasks"] if t["kind"] == "force"]
     assert force["first_measured_contact_s"] < 0.05
     first = force["time_to_first_contact_s"]
     assert 0.5 < first < 1.2
-    # Before the true contact the reading is the transient and noise, well below the 5 N
-    # target; the approach interval of the figures ends at the true contact.
+    # Before the true contact the reading is noise, well below the 5 N target; the approach
+    # interval of the figures ends at the true contact.
     before = log["t"] < first
-    assert float(np.abs(log["force"][before]).max()) < 1.0
+    assert float(np.abs(log["force"][before]).max()) < 2.0
     assert metrics["intervals"][0] == {"label": "I", "start": 0.0, "end": first}
