@@ -132,9 +132,13 @@ def write_outcome_map(sweep, rows: list[dict], out: Path) -> Path:
             rank = order.index(row["outcome"])
             if rank > worst[i, j]:
                 worst[i, j] = rank
-                peak = row.get("peak_error_after", "")
-                mm = f"\n{1e3 * float(peak):.2g} mm" if peak else ""
-                text[i, j] = OUTCOME_COLOURS[row["outcome"]][1] + mm
+                # A caught point's error after the catch is the fallback's, not the loop's.
+                peak, engaged = row.get("peak_error_after", ""), row.get("engaged_s", "")
+                if row["outcome"].startswith("caught") and engaged:
+                    detail = f"\nat {float(engaged):.2f} s"
+                else:
+                    detail = f"\n{1e3 * float(peak):.2g} mm" if peak else ""
+                text[i, j] = OUTCOME_COLOURS[row["outcome"]][1] + detail
         image = np.ones((*worst.shape, 3))
         for (i, j), rank in np.ndenumerate(worst):
             if rank >= 0:
