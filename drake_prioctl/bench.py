@@ -34,6 +34,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder
 
+from drake_prioctl.baseline_diagram import BaselineController
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.builder import (
     BuiltScenario,
@@ -42,7 +43,7 @@ from drake_prioctl.builder import (
     add_scenario_scene,
     build_scenario,
 )
-from drake_prioctl.controller_diagram import BaselineController, PrioritizedController
+from drake_prioctl.controller_diagram import PrioritizedController
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import (
     LevelConfig,

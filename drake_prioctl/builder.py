@@ -1,7 +1,7 @@
 """The diagram builder: a resolved scenario as the simulated robot and its controller, connected.
 
 `build_scenario` joins a `SimulatedRobot` (station.py) and a `PrioritizedController` (or a
-baseline, controller_diagram.py) port to port; `add_controller` wires the controller onto a
+baseline, baseline_diagram.py) port to port; `add_controller` wires the controller onto a
 plant of the user's own diagram. Imports run one way: builder → station, controller_diagram →
 scenarios (data) → systems → tasks / hierarchy.
 """
@@ -13,14 +13,12 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, OutputPort
 
-from drake_prioctl.controller_diagram import (
-    BaselineController,
-    PrioritizedController,
+from drake_prioctl.baseline_diagram import BaselineController, make_baseline
+from drake_prioctl.controller_diagram import PrioritizedController
+from drake_prioctl.controller_setup import (
     check_joint_limits,
     check_reach,
     effort_limits,
-    make_baseline,
-    make_controller,
     make_tasks,
 )
 from drake_prioctl.errors import ConfigError
@@ -45,6 +43,13 @@ ROBOT_PORTS = (
     "ft_measured",
     "ft_generalized_force_measured",
 )
+
+
+def make_controller(scenario: Scenario, model_plant: MultibodyPlant | None = None) -> Diagram:
+    """The controller diagram of the resolved `scenario.controller`."""
+    if scenario.controller == "prioritized":
+        return PrioritizedController(scenario=scenario, model_plant=model_plant)
+    return BaselineController(scenario=scenario, model_plant=model_plant)
 
 
 def connect_controller(
@@ -278,7 +283,9 @@ __all__ = [
     "connect_controller",
     "effort_limits",
     "make_baseline",
+    "make_controller",
     "make_tasks",
     "observer_sample",
     "sensing_is_ideal",
+    "start_command_lines",
 ]

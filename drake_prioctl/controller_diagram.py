@@ -2,23 +2,28 @@
 
 `PrioritizedController` is built from the controller part of a resolved scenario and the
 controller's model plant; it reads the robot through the ports a robot provides and computes
-only with its model. `BaselineController` gives the comparison controllers the same ports.
+only with its model. `BaselineController` (baseline_diagram.py) gives the comparison
+controllers the same ports; controller_setup.py holds what both are built from.
 """
 
 import numpy as np
-from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import Adder, Selector, SelectorParams
+from pydrake.systems.primitives import Adder
 
-from drake_prioctl.baselines.common import refuse_force_tasks
-from drake_prioctl.baselines.impedance import CartesianImpedanceController
-from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
-from drake_prioctl.baselines.monitor import TaskErrorMonitor
-from drake_prioctl.baselines.operational_space import OperationalSpaceController
+from drake_prioctl.controller_setup import (
+    check_joint_limits,
+    effort_limits,
+    has_force,
+    make_tasks,
+    null_space_limits,
+    singular_start,
+    state_input,
+    task_bounds,
+    velocity_limits,
+)
 from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.models import get_robot
-from drake_prioctl.scenarios import Scenario, finite_array
+from drake_prioctl.scenarios import Scenario
 from drake_prioctl.scene import SENSOR_JOINT, make_model_plant
 from drake_prioctl.systems.controller import (
     ArmDynamicsSystem,
@@ -33,175 +38,6 @@ from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, T
 from drake_prioctl.systems.sensing import low_pass_filter
 from drake_prioctl.systems.tare import ResidualTare
 from drake_prioctl.systems.watchdog import LoopWatchdog
-from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
-
-
-def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
-    """Raise a ConfigError if a position target lies beyond the arm's reach.
-
-    The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
-    than at the stretched configuration q = 0; the target is checked on the controlled axes only.
-    """
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, np.zeros(plant.num_positions()))
-    shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
-    shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
-    reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
-    distance = np.linalg.norm((task.target - shoulder)[task.rows])
-    if distance > reach:
-        raise ConfigError(
-            f"{field}.target",
-            [float(x) for x in task.target],
-            f"a point within reach on axes {task.axes!r}: {distance:.3f} m from the shoulder "
-            f"at {np.round(shoulder, 4).tolist()}, farther than the {reach:.3f} m the point "
-            "can reach",
-        )
-
-
-def check_joint_limits(plant: MultibodyPlant, scenario: Scenario) -> None:
-    """Raise a ConfigError if a joint of q_initial or nullspace.q_desired (resolved) lies beyond
-    the plant's position limits, naming the joint, its value and its range in degrees."""
-    low, high = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
-    for field, q in (
-        ("q_initial", scenario.q_initial),
-        ("nullspace.q_desired", scenario.nullspace.q_desired),
-    ):
-        for k, value in enumerate(q):
-            if not low[k] <= value <= high[k]:
-                raise ConfigError(
-                    f"{field}[{k}]",
-                    float(value),
-                    f"an angle within joint {k + 1}'s limits [{low[k]:.4f}, {high[k]:.4f}] rad "
-                    f"([{np.degrees(low[k]):.1f}, {np.degrees(high[k]):.1f}] deg)",
-                )
-
-
-def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
-    """The task objects of every level, targets filled in from the initial configuration."""
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, scenario.q_initial)
-    levels = []
-    for i, level in enumerate(scenario.levels):
-        tasks = []
-        for j, cfg in enumerate(level.tasks):
-            field = f"levels[{i}].tasks[{j}]"
-            common = dict(
-                plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
-            )
-            if cfg.kind == "force":
-                tasks.append(
-                    ForceTask(
-                        axes=cfg.axes,
-                        point=cfg.point,
-                        target=finite_array(f"{field}.target", cfg.target, 3),
-                        ki=cfg.ki,
-                        integral_limit=cfg.integral_limit,
-                        contact_threshold=cfg.contact_threshold,
-                        kd_contact=cfg.kd_contact,
-                        integral_band=cfg.integral_band,
-                        **common,
-                    )
-                )
-            elif cfg.kind == "position":
-                probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
-                if cfg.target:
-                    target = finite_array(f"{field}.target", cfg.target, 3)
-                else:
-                    target = probe.frame.CalcPoseInWorld(context) @ probe.point
-                task = PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common)
-                check_reach(plant, scenario, task, field)
-                tasks.append(task)
-            else:
-                probe = OrientationTask(target=np.eye(3), **common)
-                if cfg.target:
-                    rpy = finite_array(f"{field}.target", cfg.target, 3)
-                    target = RollPitchYaw(rpy).ToRotationMatrix().matrix()
-                else:
-                    target = probe.frame.CalcPoseInWorld(context).rotation().matrix()
-                tasks.append(OrientationTask(target=target, **common))
-        levels.append(tasks)
-    return levels
-
-
-def task_bounds(s: Scenario) -> dict[str, float]:
-    """The bounded task commands of `limits` as TaskLevelController arguments (0: none)."""
-    lim = s.limits
-    on = 1.0 if lim.enabled else 0.0
-    return {
-        "max_velocity": on * lim.task_velocity,
-        "max_acceleration": on * lim.task_acceleration,
-        "max_angular_velocity": on * lim.task_angular_velocity,
-        "max_angular_acceleration": on * lim.task_angular_acceleration,
-    }
-
-
-def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
-    """|τ| limit per joint [Nm], (nv,): `limits.effort`, or the model's effort limits."""
-    n = plant.num_velocities()
-    effort = np.asarray(s.limits.effort or plant.GetEffortUpperLimits(), dtype=float)
-    if not np.all(np.isfinite(effort)):
-        raise ConfigError("limits.effort", [], "finite effort limits: the model has none; set them")
-    return np.broadcast_to(effort, (n,)).copy()
-
-
-def velocity_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
-    """|q̇| limit per joint [rad/s], (nv,): `limits.velocity`, or the model's velocity limits."""
-    n = plant.num_velocities()
-    v = np.asarray(s.limits.velocity or plant.GetVelocityUpperLimits(), dtype=float)
-    if not np.all(np.isfinite(v)):
-        raise ConfigError("limits.velocity", [], "finite limits: the model has none; set them")
-    return np.broadcast_to(v, (n,)).copy()
-
-
-def singular_start(s: Scenario, systems: dict) -> dict:
-    """The supervisor's start: toward q_d in joint space when a task level is singular at
-    q_initial (relative σ below `hierarchy.singular_start`), else nothing (see SafetySupervisor)."""
-    sigma = min(systems["hierarchy"].reference_sigma)
-    if s.hierarchy.singular_start <= 0.0 or sigma >= s.hierarchy.singular_start:
-        return {}
-    return {"start_toward": s.nullspace.q_desired, "start_sigma": sigma}
-
-
-def null_space_limits(plant: MultibodyPlant, s: Scenario):
-    """The joint-limit potential of the null space (layer 1 of systems/joint_limits.py) as the
-    `joint_limits` argument of NullSpaceImpedance, or None when `limits` turn it off."""
-    lim = s.limits
-    if not (lim.enabled and lim.joint_margin > 0.0):
-        return None
-    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
-    return (lower, upper, lim.joint_margin, lim.joint_stiffness, lim.joint_damping)
-
-
-def _has_force(tasks) -> bool:
-    return any(t.kind == "force" for t in tasks)
-
-
-def _state_input(builder: DiagramBuilder, plant: MultibodyPlant) -> OutputPort:
-    """The measured state [q; v], from the exported inputs `position_measured` and
-    `velocity_estimated` ("state_estimated", a Selector: its output depends on its inputs
-    alone, where a Multiplexer's depends on every source of its context and had the whole
-    tick computed twice a step)."""
-    nq, nv = plant.num_positions(), plant.num_velocities()
-    params = SelectorParams()
-    inputs = []
-    for name, size in (("position_measured", nq), ("velocity_estimated", nv)):
-        port = SelectorParams.InputPortParams()
-        port.name, port.size = name, size
-        inputs.append(port)
-    output = SelectorParams.OutputPortParams()
-    output.name = "state_estimated"
-    selections = []
-    for index, size in enumerate((nq, nv)):
-        for offset in range(size):
-            s = SelectorParams.OutputSelection()
-            s.input_port_index, s.input_offset = index, offset
-            selections.append(s)
-    output.selections = selections
-    params.inputs, params.outputs = inputs, [output]
-    join = builder.AddNamedSystem("state_estimated", Selector(params))
-    builder.ExportInput(join.GetInputPort("position_measured"), "position_measured")
-    builder.ExportInput(join.GetInputPort("velocity_estimated"), "velocity_estimated")
-    return join.get_output_port()
 
 
 class PrioritizedController(Diagram):
@@ -277,7 +113,7 @@ class PrioritizedController(Diagram):
                 f"at q_initial = {q}: {e} (scenario fields hierarchy.damping, "
                 "hierarchy.singular_start)"
             ) from e
-        if any(_has_force(t) for t in levels) and not plant.HasJointNamed(SENSOR_JOINT):
+        if any(has_force(t) for t in levels) and not plant.HasJointNamed(SENSOR_JOINT):
             raise ConfigError("tool.enabled", False, "a tool with its sensor for the force tasks")
         builder = DiagramBuilder()
         n = plant.num_velocities()
@@ -345,7 +181,7 @@ class PrioritizedController(Diagram):
             builder.Connect(
                 dynamics.GetOutputPort("arm_dynamics"), reader.GetInputPort("arm_dynamics")
             )
-        state = _state_input(builder, plant)
+        state = state_input(builder, plant)
         builder.Connect(state, dynamics.GetInputPort("state_estimated"))
         builder.ExportInput(observer.GetInputPort("actuation_measured"), "torque_applied")
         if plant.HasJointNamed(SENSOR_JOINT):
@@ -427,7 +263,7 @@ class PrioritizedController(Diagram):
         force_inputs = [
             level.GetInputPort("force_measured")
             for level, tasks in zip(level_systems, levels, strict=True)
-            if _has_force(tasks)
+            if has_force(tasks)
         ]
         if force_inputs:
             builder.ExportInput(force_inputs[0], "ft_measured")
@@ -587,110 +423,3 @@ class PrioritizedController(Diagram):
         builder.Connect(base, total.get_input_port(0))
         builder.Connect(guard.get_output_port(), total.get_input_port(1))
         return total.get_output_port()
-
-
-def make_baseline(plant: MultibodyPlant, scenario: Scenario, levels):
-    """The baseline system of `scenario.controller` (not "prioritized"), with its gains mapped
-    from the scenario's (equivalent stiffness, see the README and each class)."""
-    s = scenario
-    null = s.nullspace
-    posture = dict(q_desired=null.q_desired, stiffness=null.stiffness, damping=null.damping)
-    if s.controller in ("osc", "osc_strict"):
-        return OperationalSpaceController(
-            plant=plant, levels=levels, strict=s.controller == "osc_strict", **posture
-        )
-    if s.controller == "impedance":
-        return CartesianImpedanceController(
-            plant=plant, levels=levels, q_reference=s.q_initial, **posture
-        )
-    first = levels[0]
-    return JointPdInverseDynamics(
-        plant=plant,
-        q_desired=s.nullspace.q_desired,
-        kp=float(np.mean(np.concatenate([t.kp for t in first]))),
-        kd=float(np.mean(np.concatenate([t.kd for t in first]))),
-    )
-
-
-class BaselineController(Diagram):
-    """A comparison controller (`scenario.controller`, not "prioritized") behind the ports of
-    PrioritizedController, so that runs log and measure every controller alike.
-
-    "controller" computes with the nominal model (it never reads the simulated robot's
-    `robot_errors`); one TaskErrorMonitor per level ("task_error_i") gives the task errors.
-    No observer: the baselines do not estimate the pushes; no torque limiter (the robot still
-    clamps at its effort limits).
-
-    .. pydrake_system::
-
-        name: BaselineController
-        input_ports:
-        - position_measured
-        - velocity_estimated
-        output_ports:
-        - torque_commanded
-        - level_1_task_error … level_{l-1}_task_error
-
-    Attributes as PrioritizedController's: `model_plant`, `tasks`, `levels` (the monitors),
-    `hierarchy`, `observer` and `limiter` (None), `effort` (the model's effort limits),
-    `command_source` and `systems` (the monitors also as "level_i").
-    """
-
-    def __init__(self, *, scenario: Scenario, model_plant: MultibodyPlant | None = None):
-        super().__init__()
-        s = scenario
-        if model_plant is None:
-            model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
-        model = model_plant
-        check_joint_limits(model, s)
-        levels = make_tasks(model, s)
-        refuse_force_tasks(s.controller, levels)
-        builder = DiagramBuilder()
-        controller = builder.AddNamedSystem("controller", make_baseline(model, s, levels))
-        systems: dict[str, object] = {"controller": controller, "model_plant": model}
-        state = _state_input(builder, model)
-        monitors = []
-        for i, tasks in enumerate(levels):
-            monitor = builder.AddNamedSystem(
-                f"task_error_{i + 1}", TaskErrorMonitor(plant=model, tasks=tasks)
-            )
-            builder.Connect(state, monitor.GetInputPort("state_estimated"))
-            builder.ExportOutput(monitor.GetOutputPort("task_error"), f"level_{i + 1}_task_error")
-            systems[f"level_{i + 1}"] = monitor
-            monitors.append(monitor)
-        builder.Connect(state, controller.GetInputPort("state_estimated"))
-        command = controller.GetOutputPort("generalized_force_commanded")
-        builder.ExportOutput(command, "torque_commanded")
-        builder.BuildInto(self)
-        self.set_name("controller")
-        self.model_plant = model
-        self.levels = monitors
-        self.tasks = levels
-        self.hierarchy = None
-        self.observer = None
-        self.limiter = None
-        self.effort = model.GetEffortUpperLimits()
-        self.command_source = command  # the leaf port behind `torque_commanded`
-        self.systems = systems
-
-
-def make_controller(scenario: Scenario, model_plant: MultibodyPlant | None = None) -> Diagram:
-    """The controller diagram of the resolved `scenario.controller`."""
-    if scenario.controller == "prioritized":
-        return PrioritizedController(scenario=scenario, model_plant=model_plant)
-    return BaselineController(scenario=scenario, model_plant=model_plant)
-
-
-__all__ = [
-    "BaselineController",
-    "PrioritizedController",
-    "check_joint_limits",
-    "check_reach",
-    "effort_limits",
-    "make_baseline",
-    "make_controller",
-    "make_tasks",
-    "null_space_limits",
-    "singular_start",
-    "task_bounds",
-]

@@ -1,0 +1,181 @@
+"""What a controller is built from: the scenario's tasks on the model plant, checked, its
+limits, and the measured state it reads (shared by PrioritizedController and the baselines)."""
+
+import numpy as np
+from pydrake.math import RollPitchYaw
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder, OutputPort
+from pydrake.systems.primitives import Selector, SelectorParams
+
+from drake_prioctl.errors import ConfigError
+from drake_prioctl.models import get_robot
+from drake_prioctl.scenarios import Scenario, finite_array
+from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
+
+
+def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
+    """Raise a ConfigError if a position target lies beyond the arm's reach.
+
+    The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
+    than at the stretched configuration q = 0; the target is checked on the controlled axes only.
+    """
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.zeros(plant.num_positions()))
+    shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
+    shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
+    reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
+    distance = np.linalg.norm((task.target - shoulder)[task.rows])
+    if distance > reach:
+        raise ConfigError(
+            f"{field}.target",
+            [float(x) for x in task.target],
+            f"a point within reach on axes {task.axes!r}: {distance:.3f} m from the shoulder "
+            f"at {np.round(shoulder, 4).tolist()}, farther than the {reach:.3f} m the point "
+            "can reach",
+        )
+
+
+def check_joint_limits(plant: MultibodyPlant, scenario: Scenario) -> None:
+    """Raise a ConfigError if a joint of q_initial or nullspace.q_desired (resolved) lies beyond
+    the plant's position limits, naming the joint, its value and its range in degrees."""
+    low, high = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for field, q in (
+        ("q_initial", scenario.q_initial),
+        ("nullspace.q_desired", scenario.nullspace.q_desired),
+    ):
+        for k, value in enumerate(q):
+            if not low[k] <= value <= high[k]:
+                raise ConfigError(
+                    f"{field}[{k}]",
+                    float(value),
+                    f"an angle within joint {k + 1}'s limits [{low[k]:.4f}, {high[k]:.4f}] rad "
+                    f"([{np.degrees(low[k]):.1f}, {np.degrees(high[k]):.1f}] deg)",
+                )
+
+
+def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
+    """The task objects of every level, targets filled in from the initial configuration."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, scenario.q_initial)
+    levels = []
+    for i, level in enumerate(scenario.levels):
+        tasks = []
+        for j, cfg in enumerate(level.tasks):
+            field = f"levels[{i}].tasks[{j}]"
+            common = dict(
+                plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
+            )
+            if cfg.kind == "force":
+                tasks.append(
+                    ForceTask(
+                        axes=cfg.axes,
+                        point=cfg.point,
+                        target=finite_array(f"{field}.target", cfg.target, 3),
+                        ki=cfg.ki,
+                        integral_limit=cfg.integral_limit,
+                        contact_threshold=cfg.contact_threshold,
+                        kd_contact=cfg.kd_contact,
+                        integral_band=cfg.integral_band,
+                        **common,
+                    )
+                )
+            elif cfg.kind == "position":
+                probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
+                if cfg.target:
+                    target = finite_array(f"{field}.target", cfg.target, 3)
+                else:
+                    target = probe.frame.CalcPoseInWorld(context) @ probe.point
+                task = PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common)
+                check_reach(plant, scenario, task, field)
+                tasks.append(task)
+            else:
+                probe = OrientationTask(target=np.eye(3), **common)
+                if cfg.target:
+                    rpy = finite_array(f"{field}.target", cfg.target, 3)
+                    target = RollPitchYaw(rpy).ToRotationMatrix().matrix()
+                else:
+                    target = probe.frame.CalcPoseInWorld(context).rotation().matrix()
+                tasks.append(OrientationTask(target=target, **common))
+        levels.append(tasks)
+    return levels
+
+
+def task_bounds(s: Scenario) -> dict[str, float]:
+    """The bounded task commands of `limits` as TaskLevelController arguments (0: none)."""
+    lim = s.limits
+    on = 1.0 if lim.enabled else 0.0
+    return {
+        "max_velocity": on * lim.task_velocity,
+        "max_acceleration": on * lim.task_acceleration,
+        "max_angular_velocity": on * lim.task_angular_velocity,
+        "max_angular_acceleration": on * lim.task_angular_acceleration,
+    }
+
+
+def effort_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
+    """|τ| limit per joint [Nm], (nv,): `limits.effort`, or the model's effort limits."""
+    n = plant.num_velocities()
+    effort = np.asarray(s.limits.effort or plant.GetEffortUpperLimits(), dtype=float)
+    if not np.all(np.isfinite(effort)):
+        raise ConfigError("limits.effort", [], "finite effort limits: the model has none; set them")
+    return np.broadcast_to(effort, (n,)).copy()
+
+
+def velocity_limits(plant: MultibodyPlant, s: Scenario) -> np.ndarray:
+    """|q̇| limit per joint [rad/s], (nv,): `limits.velocity`, or the model's velocity limits."""
+    n = plant.num_velocities()
+    v = np.asarray(s.limits.velocity or plant.GetVelocityUpperLimits(), dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise ConfigError("limits.velocity", [], "finite limits: the model has none; set them")
+    return np.broadcast_to(v, (n,)).copy()
+
+
+def singular_start(s: Scenario, systems: dict) -> dict:
+    """The supervisor's start: toward q_d in joint space when a task level is singular at
+    q_initial (relative σ below `hierarchy.singular_start`), else nothing (see SafetySupervisor)."""
+    sigma = min(systems["hierarchy"].reference_sigma)
+    if s.hierarchy.singular_start <= 0.0 or sigma >= s.hierarchy.singular_start:
+        return {}
+    return {"start_toward": s.nullspace.q_desired, "start_sigma": sigma}
+
+
+def null_space_limits(plant: MultibodyPlant, s: Scenario):
+    """The joint-limit potential of the null space (layer 1 of systems/joint_limits.py) as the
+    `joint_limits` argument of NullSpaceImpedance, or None when `limits` turn it off."""
+    lim = s.limits
+    if not (lim.enabled and lim.joint_margin > 0.0):
+        return None
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    return (lower, upper, lim.joint_margin, lim.joint_stiffness, lim.joint_damping)
+
+
+def has_force(tasks) -> bool:
+    return any(t.kind == "force" for t in tasks)
+
+
+def state_input(builder: DiagramBuilder, plant: MultibodyPlant) -> OutputPort:
+    """The measured state [q; v], from the exported inputs `position_measured` and
+    `velocity_estimated` ("state_estimated", a Selector: its output depends on its inputs
+    alone, where a Multiplexer's depends on every source of its context and had the whole
+    tick computed twice a step)."""
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    params = SelectorParams()
+    inputs = []
+    for name, size in (("position_measured", nq), ("velocity_estimated", nv)):
+        port = SelectorParams.InputPortParams()
+        port.name, port.size = name, size
+        inputs.append(port)
+    output = SelectorParams.OutputPortParams()
+    output.name = "state_estimated"
+    selections = []
+    for index, size in enumerate((nq, nv)):
+        for offset in range(size):
+            s = SelectorParams.OutputSelection()
+            s.input_port_index, s.input_offset = index, offset
+            selections.append(s)
+    output.selections = selections
+    params.inputs, params.outputs = inputs, [output]
+    join = builder.AddNamedSystem("state_estimated", Selector(params))
+    builder.ExportInput(join.GetInputPort("position_measured"), "position_measured")
+    builder.ExportInput(join.GetInputPort("velocity_estimated"), "velocity_estimated")
+    return join.get_output_port()
