@@ -216,6 +216,9 @@ def test_no_flip_to_eta_minus_one():
     s.pushes = []
     s.levels[0].tasks[0].kp = [100.0]
     s.levels[0].tasks[0].kd = [20.0]
+    # At the default bound on the rate of ε the 160° turn drives joint 7 past its velocity
+    # limit, which the loop watchdog treats as a fault; a slower turn keeps it within.
+    s.limits.task_angular_velocity = 1.0
     from drake_prioctl.scenarios import resolved
 
     r = resolved(s)

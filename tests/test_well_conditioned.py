@@ -77,9 +77,11 @@ def test_full_reach_keeps_level_1_exact_along_its_healthy_directions():
 def test_full_reach_level_1_is_settled_before_the_push():
     """singular_reach at 1.0 of the reach, up to the push (short): within the limits, the
     singularity reported, and level 1 within 1 mm along its well-conditioned directions from
-    2 s on — where the posture spring, pulling the dropped direction toward q_d, swung it 10 mm."""
+    2.5 s on (the scenario approaches at 0.2 m/s, so that the wrist stays within its velocity
+    limit) — where the posture spring, pulling the dropped direction toward q_d, swung it
+    10 mm."""
     entry = _level_1(_full_reach_metrics(3.0))
-    assert entry["settled_s"] is not None and entry["settled_s"] <= 2.0
+    assert entry["settled_s"] is not None and entry["settled_s"] <= 2.5
 
 
 def test_lost_rank_command_is_weighted_by_w_to_the_fourth_and_identity_when_healthy():
