@@ -367,34 +367,31 @@ class PrioritizedController(Diagram):
     def _add_watchdog(self, state: OutputPort, limiter, supervisor) -> None:
         """The LoopWatchdog ("watchdog") that hands the tasks to the supervisor's latched
         fallback when the loop goes wrong without a push; it watches level 1's position and
-        orientation rows."""
+        orientation tasks."""
         s, builder, systems = self._s, self._builder, self._systems
-        level = systems["level_1"]
-        rows = np.concatenate(
-            [np.full(task.dim, task.units in ("m", "rad")) for task in level.tasks]
-        )
-        sup = s.safety
         watchdog = self._add(
             "watchdog",
             LoopWatchdog(
                 velocity_limits=velocity_limits(systems["model_plant"], s),
-                num_terms=len(s.levels) + 1,
-                error_rows=rows,
-                limited_time=sup.limited_time,
-                velocity_fraction=sup.velocity_fraction,
-                error_bound=sup.error_bound,
+                tasks=systems["level_1"].tasks,
+                limited_time=s.safety.limited_time,
+                velocity_fraction=s.safety.velocity_fraction,
+                error_bound=s.safety.error_bound,
                 time_step=s.time_step,
             ),
         )
         builder.Connect(state, watchdog.GetInputPort("state_estimated"))
         builder.Connect(
-            limiter.GetOutputPort("limiting_estimated"), watchdog.GetInputPort("limiting_estimated")
+            systems["dynamics"].GetOutputPort("arm_dynamics"), watchdog.GetInputPort("arm_dynamics")
+        )
+        builder.Connect(
+            limiter.GetOutputPort("command_limited_estimated"),
+            watchdog.GetInputPort("command_limited_estimated"),
         )
         builder.Connect(
             supervisor.GetOutputPort("task_weight_commanded"),
             watchdog.GetInputPort("task_weight_commanded"),
         )
-        builder.Connect(level.GetOutputPort("task_error"), watchdog.GetInputPort("task_error"))
         builder.Connect(
             watchdog.GetOutputPort("loop_fault_estimated"),
             supervisor.GetInputPort("loop_fault_estimated"),

@@ -178,7 +178,7 @@ def test_limiter_kernel_equals_limit_torque_inside_and_outside_the_box(rate):
         base = rng.uniform(-1, 1, 7) * EFFORT * scale
         terms = [rng.uniform(-1, 1, 7) * EFFORT * scale for _ in range(m)]
         weight = rng.choice([1.0, 0.4])
-        previous = np.r_[base + rng.uniform(-2, 2, 7), float(k % 2)]
+        previous = np.r_[base + rng.uniform(-2, 2, 7), float(k % 2), 0.0]
         dut.GetInputPort("base_generalized_force_commanded").FixValue(ctx, base)
         for j, term in enumerate(terms):
             dut.GetInputPort(f"term_{j + 1}_generalized_force_commanded").FixValue(ctx, term)

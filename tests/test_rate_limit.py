@@ -164,8 +164,7 @@ def test_watchdog_and_supervisor_ports():
     """Port names are API."""
     dut = LoopWatchdog(
         velocity_limits=V_MAX,
-        num_terms=3,
-        error_rows=[True, True, True, False],
+        tasks=[],
         limited_time=0.1,
         velocity_fraction=1.0,
         error_bound=0.02,
@@ -174,9 +173,9 @@ def test_watchdog_and_supervisor_ports():
     inputs = [dut.get_input_port(k).get_name() for k in range(dut.num_input_ports())]
     assert inputs == [
         "state_estimated",
-        "limiting_estimated",
+        "arm_dynamics",
+        "command_limited_estimated",
         "task_weight_commanded",
-        "task_error",
     ]
     assert [dut.get_output_port(0).get_name()] == ["loop_fault_estimated"]
     sup = SafetySupervisor(

@@ -235,7 +235,12 @@ def test_limiter_ports_and_first_tick_rate():
             "task_weight_commanded",
             "torque_sent",
         ],
-        ["generalized_force_commanded", "generalized_force_desired", "limiting_estimated"],
+        [
+            "generalized_force_commanded",
+            "generalized_force_desired",
+            "limiting_estimated",
+            "command_limited_estimated",
+        ],
     )
     ctx = dut.CreateDefaultContext()
     gravity = np.array([0.0, -60.0, 0.0, 20.0, 0.0, 1.0, 0.0])
@@ -251,6 +256,11 @@ def test_limiter_ports_and_first_tick_rate():
     np.testing.assert_allclose(out.Eval(ctx), gravity + 1.0)  # 1 Nm in one 1 ms tick
     # The rate limit sheds the last term (to 1/5), it does not clip.
     np.testing.assert_allclose(dut.GetOutputPort("limiting_estimated").Eval(ctx), [1.0, 0.2, 0.0])
+    # Sent, that command lies on its box: the next update records it as limited.
+    assert dut.GetOutputPort("command_limited_estimated").Eval(ctx)[0] == 0.0
+    dut.GetInputPort("torque_sent").FixValue(ctx, gravity + 1.0)
+    ctx.SetDiscreteState(dut.EvalUniquePeriodicDiscreteUpdate(ctx).value())
+    assert dut.GetOutputPort("command_limited_estimated").Eval(ctx)[0] == 1.0
     dut.GetInputPort("task_weight_commanded").FixValue(ctx, [0.0])
     np.testing.assert_allclose(dut.GetOutputPort("generalized_force_desired").Eval(ctx), gravity)
 

@@ -87,6 +87,11 @@ def limit_torque(
     return np.clip(base, lo, hi), scales, True
 
 
+# How near its tick's bound a command counts as limited [Nm]: the bound is reached by a scale
+# or a clip, exactly up to rounding.
+_ON_THE_BOX = 1e-9
+
+
 class TorqueLimiter(LeafSystem):
     """Effort and rate limits on the commanded torque that shed the lowest priority first.
 
@@ -126,9 +131,11 @@ class TorqueLimiter(LeafSystem):
         - generalized_force_commanded
         - generalized_force_desired
         - limiting_estimated
+        - command_limited_estimated
 
     `limiting_estimated` is [α_1 … α_m, clipped]: the scale of each term and 1 when the final
-    per-joint guard acted.
+    per-joint guard acted. `command_limited_estimated` is [1] when the last command sent was
+    limited (it lay on its tick's box), [0] otherwise.
 
     Args:
         num_velocities: nv.
@@ -164,8 +171,8 @@ class TorqueLimiter(LeafSystem):
         ]
         self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
         self._sent = self.DeclareVectorInputPort("torque_sent", n)
-        # [τ_prev (nv), started (1)]
-        self._previous = self.DeclareDiscreteState(n + 1)
+        # [τ_prev (nv), started (1), whether τ_prev was limited (1)]
+        self._previous = self.DeclareDiscreteState(n + 2)
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
         tickets = {self.input_port_ticket(p.get_index()) for p in [self._base, *self._terms]}
         tickets |= {
@@ -183,6 +190,13 @@ class TorqueLimiter(LeafSystem):
             len(self._terms) + 1,
             self._calc_limiting,
             prerequisites_of_calc=tickets,
+        )
+        # From the state alone, so a reader's update does not re-run the tick at the new state.
+        self.DeclareVectorOutputPort(
+            "command_limited_estimated",
+            1,
+            self._calc_command_limited,
+            prerequisites_of_calc={self.discrete_state_ticket(self._previous)},
         )
         self._cache = self.DeclareCacheEntry(
             "limited",
@@ -232,11 +246,20 @@ class TorqueLimiter(LeafSystem):
     def _calc_limiting(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._cache.Eval(context)[self._limiting_slot])
 
+    def _calc_command_limited(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state().value(self._previous)[-1:])
+
     def _update(self, context: Context, discrete_state) -> None:
-        # The framework hands over a copy of the current state: only τ_prev and `started` change.
+        # The framework hands over a copy of the current state. The command sent was limited
+        # when it lies on its tick's box: a shed term is scaled as far as the box allows, and a
+        # clipped joint sits on it.
         previous = discrete_state.get_mutable_value(self._previous)
-        previous[self._tau_slot] = self._sent.Eval(context)
-        previous[-1] = 1.0
+        sent = self._sent.Eval(context)
+        lo, hi = self.box(previous)
+        limited = bool(np.any(sent <= lo + _ON_THE_BOX) or np.any(sent >= hi - _ON_THE_BOX))
+        previous[self._tau_slot] = sent
+        previous[-2] = 1.0
+        previous[-1] = float(limited)
 
 
 # The supervisor's discrete state, by slot: mode, β (blend, 0 → 1), calm time [s], then the last

@@ -32,6 +32,7 @@ gains.
 """
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 #: The reasons of a fault, as reported in `loop_fault_estimated`.
@@ -121,22 +122,25 @@ class LoopWatchdog(LeafSystem):
         name: LoopWatchdog
         input_ports:
         - state_estimated
-        - limiting_estimated
+        - arm_dynamics
+        - command_limited_estimated
         - task_weight_commanded
-        - task_error
         output_ports:
         - loop_fault_estimated
 
     `loop_fault_estimated` is [faulted, time, reason, index, value]: reason 1 sustained limiting
     (value: the counter [s]), 2 joint velocity (index: the joint, 0-based, value: q̇ [rad/s]),
-    3 level 1's task error (value: its norm); index is −1 where no joint applies. `task_error`
-    is level 1's `task_error`.
+    3 level 1's task error (value: its norm); index is −1 where no joint applies.
+
+    It reads what the periodic updates read anyway at the new state — the measured state, the
+    `ArmDynamicsSystem`'s `arm_dynamics` (level 1's task kinematics are in it) and the
+    limiter's state-only `command_limited_estimated` — never a port of the tick's torque, which
+    an update would otherwise compute a second time.
 
     Args:
         velocity_limits: the model's joint velocity limits [rad/s], (nv,).
-        num_terms: the limiter's shed-able terms (its `limiting_estimated` has one more).
-        error_rows: a bool mask of level 1's `task_error` rows to watch (its position and
-            orientation rows).
+        tasks: level 1's task objects; its position and orientation tasks are watched (by
+            their `units`, m or rad).
         limited_time, velocity_fraction, error_bound: the thresholds (module docstring).
         time_step: the controller period [s].
     """
@@ -145,8 +149,7 @@ class LoopWatchdog(LeafSystem):
         self,
         *,
         velocity_limits,
-        num_terms: int,
-        error_rows,
+        tasks,
         limited_time: float,
         velocity_fraction: float,
         error_bound: float,
@@ -155,7 +158,7 @@ class LoopWatchdog(LeafSystem):
         super().__init__()
         self._v_max = np.asarray(velocity_limits, dtype=float).copy()
         n = self._v_max.size
-        self._rows = np.asarray(error_rows, dtype=bool)
+        self._tasks = [(k, task) for k, task in enumerate(tasks) if task.units in ("m", "rad")]
         self._h = float(time_step)
         self._args = dict(
             limited_time=float(limited_time),
@@ -164,9 +167,9 @@ class LoopWatchdog(LeafSystem):
         )
         self._velocity_bound = float(velocity_fraction) * self._v_max
         self._state = self.DeclareVectorInputPort("state_estimated", 2 * n)
-        self._limiting = self.DeclareVectorInputPort("limiting_estimated", int(num_terms) + 1)
+        self._dynamics = self.DeclareAbstractInputPort("arm_dynamics", AbstractValue.Make(None))
+        self._limited = self.DeclareVectorInputPort("command_limited_estimated", 1)
         self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
-        self._error = self.DeclareVectorInputPort("task_error", self._rows.size)
         self._memory = self.DeclareDiscreteState(initial_memory())
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
         self.DeclareVectorOutputPort(
@@ -179,6 +182,12 @@ class LoopWatchdog(LeafSystem):
     def _calc_fault(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state().value(self._memory)[_FAULT])
 
+    def _error(self, context: Context) -> float:
+        """The norm of level 1's position and orientation errors at the new state."""
+        kinematics = self._dynamics.Eval(context).task_kinematics[0]
+        errors = [task.error(kinematics[k]) for k, task in self._tasks]
+        return float(np.linalg.norm(np.concatenate(errors))) if errors else 0.0
+
     def _slow(self, x: np.ndarray) -> bool:
         """Every joint within its share of the velocity limit."""
         v = x[self._v_max.size :]
@@ -188,11 +197,9 @@ class LoopWatchdog(LeafSystem):
         memory = context.get_discrete_state().value(self._memory)
         if memory[_FAULTED] > 0.5:  # latched: nothing changes any more
             return
-        limiting = self._limiting.Eval(context)
-        # [α_1 … α_m, clipped]: a term scaled below 1, or the final per-joint clip.
-        limited = bool(np.any(limiting[:-1] < 1.0) or limiting[-1] > 0.0)
+        limited = self._limited.Eval(context)[0] > 0.5
         x = self._state.Eval(context)
-        error = float(np.linalg.norm(self._error.Eval(context)[self._rows]))
+        error = self._error(context)
         weight = self._weight.Eval(context)[0] if self._weight.HasValue(context) else 1.0
         if quiet(memory, limited, error, weight) and self._slow(x):
             return  # `watch` would return the state as it is; the update holds a copy of it
