@@ -19,7 +19,7 @@ demo: $(STAMP)
 
 # Tests marked slow (long simulations, the wheel install) run only when CI is set, as in .ci/run.
 test: $(STAMP)
-	$(BIN)/ruff check drake_prioctl tests
+	$(BIN)/ruff check drake_prioctl tests examples
 	$(BIN)/python -m pytest -q $(if $(CI),,-m "not slow")
 
 bench: $(STAMP)

@@ -1,0 +1,386 @@
+"""Simulator-based unit tests of a set-up: run it, then assert what a user promises of it.
+
+A test of one's own arm, tasks and pushes reads as the promise it checks::
+
+    result = simulate("case3", 2.0, pushes=[PushConfig(body="lwr_4_link", ...)])
+    assert_tasks_hold(result, 1e-4, during="pushes")
+    assert_priority(result)
+    assert_within_limits(result)
+
+`simulate` is `drake_prioctl.run.simulate` with the knobs a test turns (a duration, extra pushes,
+an initial configuration, overrides, a noise seed) and a `Result` that holds the numbers the
+assertions read. Each assertion fails with a small table of what was measured against what was
+asked, and names the run's folder when the run wrote one, so a red test can be looked at.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from drake_prioctl.errors import ConfigError
+from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
+from drake_prioctl.scenarios import PushConfig, Scenario, load_scenario, resolved
+
+__all__ = [
+    "Result",
+    "assert_null_space_yields",
+    "assert_priority",
+    "assert_tasks_hold",
+    "assert_within_limits",
+    "make_scenario",
+    "simulate",
+]
+
+
+@dataclasses.dataclass
+class Result:
+    """One run, as the assertions read it.
+
+    `errors` maps each task's name to its error norm at every logged tick (orientation tasks:
+    the angle [rad]), on the time base `t`; `peaks` and `peaks_during_pushes` are the largest
+    of them (metrics.json's `peak_error`, `peak_error_during_pushes`). `metrics` and `log` are
+    `drake_prioctl.run.simulate`'s, whole, for anything the fields below do not lift out.
+    """
+
+    scenario: Scenario
+    metrics: dict
+    log: dict[str, np.ndarray]
+    t: np.ndarray
+    errors: dict[str, np.ndarray]
+    units: dict[str, str]
+    peaks: dict[str, float]
+    peaks_during_pushes: dict[str, float]
+    tau_applied: np.ndarray
+    tau_demand: np.ndarray
+    priority_audit: dict | None
+    safety_events: list[dict]
+    singularity_events: list[dict]
+    effort: np.ndarray
+    rate: np.ndarray
+    velocity: np.ndarray
+    out_dir: Path | None = None
+
+    @property
+    def pushes(self) -> list[PushConfig]:
+        """The pushes of the run: the scenario's and those `simulate` added."""
+        return list(self.scenario.pushes)
+
+    def __repr__(self) -> str:  # a failing test prints its fixtures: the arrays are too long
+        return (
+            f"Result({self.scenario.name!r}, {float(self.t[-1]) if self.t.size else 0.0:g} s, "
+            f"peaks={self.peaks}, out_dir={self.out_dir})"
+        )
+
+    def where(self) -> str:
+        """A line naming the run's folder, or nothing when the run wrote none."""
+        return f"\nrun folder: {self.out_dir}" if self.out_dir is not None else ""
+
+
+def _assignments(overrides) -> list[tuple[str, object]]:
+    """`overrides` as (path, value) pairs: "a.b=1" strings or pairs already."""
+    out = []
+    for item in overrides:
+        if isinstance(item, str):
+            out.append(parse_assignment(item))
+        elif isinstance(item, tuple | list) and len(item) == 2 and isinstance(item[0], str):
+            out.append((item[0], item[1]))
+        else:
+            raise ConfigError("overrides", item, '"path=value" strings or (path, value) pairs')
+    return out
+
+
+def make_scenario(
+    scenario: str | Path | Scenario, overrides: Iterable = (), robot: str | None = None
+) -> Scenario:
+    """A scenario (a shipped name, a YAML path, or a Scenario, which is copied), mapped to
+    `robot` by its robot_variants, with `overrides` applied ("a.b=1" or (path, value))."""
+    if isinstance(scenario, Scenario):
+        s = copy.deepcopy(scenario)
+    elif isinstance(scenario, str | Path):
+        s = load_scenario(str(scenario))
+    else:
+        raise ConfigError(
+            "scenario",
+            type(scenario).__name__,
+            "a shipped scenario name, a YAML path or a Scenario",
+        )
+    s = for_robot(s, robot)
+    return apply_overrides(s, _assignments(overrides))
+
+
+def _push(item, k: int) -> PushConfig:
+    if isinstance(item, PushConfig):
+        return copy.deepcopy(item)
+    if isinstance(item, dict):
+        try:
+            return PushConfig(**item)
+        except TypeError as e:
+            raise ConfigError(f"pushes[{k}]", item, f"PushConfig's fields ({e})") from e
+    raise ConfigError(f"pushes[{k}]", item, "a PushConfig or a dict of its fields")
+
+
+def _seconds(seconds) -> float:
+    try:
+        value = float(seconds)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0.0) or isinstance(seconds, bool):
+        raise ConfigError("seconds", seconds, "a positive, finite simulated duration [s]")
+    return value
+
+
+def _velocity_limits(s: Scenario) -> np.ndarray:
+    """The joint velocity limits the run is held to: `limits.velocity`, or the model's."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from drake_prioctl.controller_setup import velocity_limits
+    from drake_prioctl.models import add_robot
+
+    plant = MultibodyPlant(s.time_step)
+    add_robot(plant, s.robot)
+    plant.Finalize()
+    return velocity_limits(plant, s)
+
+
+def _task_errors(metrics: dict, log: dict) -> tuple[dict, dict]:
+    """Each task's error norm per tick, sliced from its level's logged error as
+    `run.compute_metrics` slices it, and its units."""
+    errors, units, start = {}, {}, {}
+    for task in metrics["tasks"]:
+        level = task["level"]
+        a = start.get(level, 0)
+        start[level] = a + task["dim"]
+        norm = np.linalg.norm(log[f"error_level_{level}"][:, a : a + task["dim"]], axis=1)
+        if task["kind"] == "orientation":  # |ε| = sin(θ/2): the angle, as metrics.json has it
+            norm = 2.0 * np.arcsin(np.clip(norm, 0.0, 1.0))
+        errors[task["name"]] = norm
+        units[task["name"]] = "rad" if task["kind"] == "orientation" else task["units"]
+    return errors, units
+
+
+def simulate(
+    scenario_or_diagram: str | Path | Scenario,
+    seconds: float,
+    *,
+    pushes: Sequence[PushConfig | dict] = (),
+    q_initial: Sequence[float] | None = None,
+    seed: int = 0,
+    overrides: Iterable = (),
+    robot: str | None = None,
+    out_dir: str | Path | None = None,
+    figures: bool = False,
+) -> Result:
+    """Run a scenario for `seconds` of simulated time and return its `Result`.
+
+    `pushes` are added to the scenario's own (drop those with the override "pushes=[]");
+    `q_initial` replaces the starting configuration; `seed` is added to the seeds of the F/T
+    sensor's and the sensing chain's noise, so 0 keeps the scenario's own noise and the same
+    call gives the same numbers. `overrides` and `robot` are applied first, as `--set` and
+    `--robot` are. With `out_dir`, metrics.json, log.npz, scenario.yaml (and with `figures` the
+    figures) are written there, and failed assertions name that folder.
+
+    A Diagram of one's own is not run here: the scenario is what the controller, the station
+    and the metrics are built from, so a set-up is tested through its scenario.
+    """
+    from drake_prioctl import run
+
+    if not isinstance(scenario_or_diagram, str | Path | Scenario):
+        raise ConfigError(
+            "scenario_or_diagram",
+            type(scenario_or_diagram).__name__,
+            "a shipped scenario name, a YAML path or a Scenario",
+        )
+    duration = _seconds(seconds)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError("seed", seed, "a non-negative integer")
+    s = make_scenario(scenario_or_diagram, overrides, robot)
+    s.pushes = list(s.pushes) + [_push(p, k) for k, p in enumerate(pushes)]
+    if q_initial is not None:
+        q = np.asarray(q_initial, dtype=float).ravel()
+        if q.size != len(s.q_initial) or not np.all(np.isfinite(q)):
+            raise ConfigError("q_initial", list(q_initial), f"{len(s.q_initial)} finite angles")
+        s.q_initial = [float(x) for x in q]
+    s.sensor.seed += int(seed)
+    s.sensing.seed += int(seed)
+    s.duration = duration
+    s = resolved(s)
+    metrics, log = run.simulate(
+        s, duration=duration, out_dir=out_dir, figures=figures, replay=False
+    )
+    errors, units = _task_errors(metrics, log)
+    n = len(s.q_initial)
+    rate = np.broadcast_to(np.asarray(s.limits.rate, dtype=float), (n,)).copy()
+    return Result(
+        scenario=s,
+        metrics=metrics,
+        log=log,
+        t=log["t"],
+        errors=errors,
+        units=units,
+        peaks={task["name"]: task["peak_error"] for task in metrics["tasks"]},
+        peaks_during_pushes={
+            task["name"]: task["peak_error_during_pushes"] for task in metrics["tasks"]
+        },
+        tau_applied=log["tau"],
+        tau_demand=log["tau_demand"],
+        priority_audit=metrics.get("priority_audit"),
+        safety_events=list(metrics["safety"]["events"]),
+        singularity_events=list(metrics["singularity"]["events"]),
+        effort=np.asarray(metrics["limits"]["effort_Nm"], dtype=float),
+        rate=rate if s.limits.enabled else np.zeros(n),
+        velocity=_velocity_limits(s),
+        out_dir=Path(out_dir) if out_dir is not None else None,
+    )
+
+
+def _table(header: str, rows: list[tuple], result: Result) -> str:
+    """`header`, then one aligned line per row (name, measured, asked, unit, verdict)."""
+    lines = [("", "measured", "asked", "", "")] + [
+        (str(a), f"{b:.6g}", c if isinstance(c, str) else f"{c:.6g}", d, e)
+        for a, b, c, d, e in rows
+    ]
+    widths = [max(len(row[i]) for row in lines) for i in range(5)]
+    text = "\n".join(
+        "  " + "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
+        for row in lines
+    )
+    return f"{header}\n{text}{result.where()}"
+
+
+def assert_tasks_hold(
+    result: Result,
+    tolerance: float | dict[str, float],
+    during: str = "pushes",
+    tasks: Iterable[str] | None = None,
+) -> None:
+    """Every task (or those named in `tasks`) stays within `tolerance` (one number, or one per
+    task name, in the task's units) over the pushes (`during="pushes"`) or the whole run
+    (`during="run"`)."""
+    __tracebackhide__ = True  # pytest shows the failing test's line, not this one
+    if during not in ("pushes", "run"):
+        raise ConfigError("during", during, '"pushes" or "run"')
+    if during == "pushes" and not result.pushes:
+        raise ConfigError("during", during, 'a run with pushes, or during="run"')
+    peaks = result.peaks_during_pushes if during == "pushes" else result.peaks
+    names = list(peaks) if tasks is None else list(tasks)
+    rows, failed = [], False
+    for name in names:
+        if name not in peaks:
+            raise ConfigError("tasks", name, f"a task of the run: one of {sorted(peaks)}")
+        limit = tolerance.get(name) if isinstance(tolerance, dict) else tolerance
+        if limit is None:
+            continue
+        ok = peaks[name] <= float(limit)
+        failed |= not ok
+        rows.append(
+            (name, peaks[name], f"<= {float(limit):g}", result.units[name], "ok" if ok else "FAIL")
+        )
+    if failed:
+        where = "during the pushes" if during == "pushes" else "over the run"
+        raise AssertionError(_table(f"task peak error {where} beyond tolerance", rows, result))
+
+
+def assert_priority(result: Result, tolerance: float = 1e-9) -> None:
+    """The priority audit holds along the run: the largest relative residuals of eq 13
+    (J_aug,i−1 J̄_i^# = 0) and eq 14 (J̄_i M⁻¹ J̄_jᵀ = 0) stay within `tolerance`."""
+    __tracebackhide__ = True  # pytest shows the failing test's line, not this one
+    audit = result.priority_audit
+    if audit is None:
+        raise AssertionError(
+            f"no priority audit: controller {result.scenario.controller!r} has no hierarchy"
+            + result.where()
+        )
+    rows = [
+        (name, audit[key], f"<= {tolerance:g}", "", "ok" if audit[key] <= tolerance else "FAIL")
+        for name, key in (("eq 13", "eq13_max_residual"), ("eq 14", "eq14_max_residual"))
+    ]
+    if any(row[-1] == "FAIL" for row in rows):
+        raise AssertionError(_table("priority residuals beyond tolerance", rows, result))
+
+
+def _on_ticks(result: Result) -> tuple[np.ndarray, np.ndarray]:
+    h = result.scenario.time_step
+    t = result.t
+    on_tick = np.abs(t / h - np.round(t / h)) < 1e-6
+    return t[on_tick], result.tau_applied[on_tick]
+
+
+def assert_within_limits(result: Result, slack: float = 1e-9) -> None:
+    """The applied torque stays within the effort limits and its change per tick within the
+    rate limits (when the limiter is on), and every joint's speed within its velocity limit
+    (`limits.velocity`, or the model's). `slack` is relative, for the rounding of a torque
+    clipped exactly to its limit."""
+    __tracebackhide__ = True  # pytest shows the failing test's line, not this one
+    rows = []
+
+    def check(what: str, peak: np.ndarray, limit: np.ndarray, unit: str) -> None:
+        for j in range(len(limit)):
+            if limit[j] > 0.0:
+                ok = peak[j] <= limit[j] * (1.0 + slack)
+                rows.append(
+                    (
+                        f"{what} joint {j + 1}",
+                        peak[j],
+                        f"<= {limit[j]:.6g}",
+                        unit,
+                        "ok" if ok else "FAIL",
+                    )
+                )
+
+    check("|tau|", np.abs(result.tau_applied).max(axis=0), result.effort, "Nm")
+    tt, held = _on_ticks(result)
+    if tt.size > 1:
+        per_ms = np.abs(np.diff(held, axis=0)) / (np.diff(tt)[:, None] * 1e3)
+        check("|dtau/dt|", per_ms.max(axis=0), result.rate, "Nm/ms")
+    check("|qdot|", np.abs(result.log["v"]).max(axis=0), result.velocity, "rad/s")
+    failed = [row for row in rows if row[-1] == "FAIL"]
+    if failed:
+        raise AssertionError(_table("beyond the limits", failed, result))
+
+
+def _push_index(result: Result, push) -> int:
+    pushes = result.pushes
+    if isinstance(push, bool) or not isinstance(push, int | np.integer | PushConfig):
+        raise ConfigError("push", push, "a push of the run: its index or its PushConfig")
+    if isinstance(push, PushConfig):
+        matches = [k for k, p in enumerate(pushes) if p == push]
+        if not matches:
+            raise ConfigError("push", push, "one of the run's pushes")
+        return matches[0]
+    if not 0 <= push < len(pushes):
+        raise ConfigError("push", push, f"an index of the run's {len(pushes)} pushes")
+    return int(push)
+
+
+def assert_null_space_yields(
+    result: Result, push, *, moves: float = 0.01, returns: float = 0.25
+) -> None:
+    """During `push` (its index in `result.pushes`, or the PushConfig) the joints give way by
+    at least `moves` [rad] from where they were before it, and after it they come back to
+    within `returns` of that yield — the compliance a far push should meet. The run must go on
+    past the push's end, or there is no return to see."""
+    __tracebackhide__ = True  # pytest shows the failing test's line, not this one
+    k = _push_index(result, push)
+    p = result.pushes[k]
+    if result.t[-1] <= p.end:
+        raise ConfigError("push", k, f"a push that ends before the run does ({result.t[-1]:g} s)")
+    entry = result.metrics["nullspace"]["per_push"][k]
+    peak, after = entry["peak_yield_rad"], entry["yield_after_rad"]
+    rows = [
+        ("peak yield", peak, f">= {moves:g}", "rad", "ok" if peak >= moves else "FAIL"),
+        (
+            f"yield at {entry['time_after_s']:g} s",
+            after,
+            f"<= {returns * peak:.6g}",
+            "rad",
+            "ok" if after <= returns * peak else "FAIL",
+        ),
+    ]
+    if any(row[-1] == "FAIL" for row in rows):
+        header = f"the null space does not yield to push {k} on {p.body} and return"
+        raise AssertionError(_table(header, rows, result))
