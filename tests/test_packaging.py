@@ -63,8 +63,10 @@ def _venv(path: Path, *, system_deps: bool) -> Path:
 def _install_and_run(wheel: Path, tmp_path: Path, *, deps: bool) -> None:
     python = _venv(tmp_path / "venv", system_deps=not deps)
     install = subprocess.run(
+        # --ignore-installed: an editable install of the project that the venv sees behind it is
+        # the same version, which pip would otherwise take as satisfying the wheel.
         [sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet"]
-        + ([] if deps else ["--no-deps"])
+        + ([] if deps else ["--no-deps", "--ignore-installed"])
         + [str(wheel)],
         capture_output=True,
         text=True,
@@ -113,3 +115,58 @@ def test_wheel_installs_with_its_dependencies(wheel, tmp_path):
     and `drake-prioctl run case3 --duration 0.5` runs outside the checkout."""
     subprocess.run([sys.executable, "-m", "venv", str(tmp_path / "venv")], check=True)
     _install_and_run(wheel, tmp_path, deps=True)
+
+
+def test_wheel_holds_the_pytest_plugin(wheel):
+    """The wheel carries the testing module and the plugin, and registers the plugin as a
+    pytest11 entry point, so pytest loads it wherever the wheel is installed."""
+    archive = zipfile.ZipFile(wheel)
+    names = set(archive.namelist())
+    assert {"drake_prioctl/testing.py", "drake_prioctl/pytest_plugin.py"} <= names
+    (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+    text = archive.read(entry_points).decode()
+    assert "[pytest11]" in text and "drake_prioctl.pytest_plugin" in text
+
+
+@pytest.mark.slow
+def test_the_fixtures_work_from_the_installed_wheel(wheel, tmp_path):
+    """A test file outside the checkout, run by pytest in a fresh venv holding the wheel, gets
+    the fixtures from the installed plugin (no -p, no PYTHONPATH) and passes."""
+    python = _venv(tmp_path / "venv", system_deps=True)
+    install = subprocess.run(
+        # --ignore-installed: the editable install this venv sees behind it is the same version,
+        # which pip would otherwise take as already satisfying the wheel (and install nothing).
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps"]
+        + ["--ignore-installed", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert install.returncode == 0, install.stderr[-3000:]
+    work = tmp_path / "my_project"
+    work.mkdir()
+    example = (ROOT / "examples" / "test_my_setup.py").read_text()
+    checkout = repr(str(ROOT))
+    (work / "test_mine.py").write_text(
+        example
+        + f"""
+
+def test_the_plugin_is_the_installed_one(prioctl_scenario):
+    import drake_prioctl.pytest_plugin as plugin
+
+    assert not plugin.__file__.startswith({checkout}), plugin.__file__
+    assert prioctl_scenario("case3", "observer.gain=80").observer.gain == 80.0
+"""
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "DRAKE_PRIOCTL_JIT")}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
+    run = subprocess.run(
+        [str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_mine.py"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+    assert "2 passed" in run.stdout, run.stdout[-3000:]
