@@ -88,9 +88,14 @@ def test_scenario_block_runs(tmp_path):
 
 @pytest.mark.parametrize("index", range(len(_blocks("python"))))
 def test_python_block_runs(index):
-    """The 'build your own diagram' example builds and simulates, holding the tasks."""
+    """The 'build your own diagram' example builds and simulates, holding the tasks; the
+    'test your own set-up' example (a test file: tests/test_testing.py runs it with pytest)
+    imports and defines its test."""
     namespace: dict = {}
     exec(compile(_blocks("python")[index], str(README), "exec"), namespace)
+    if "plant" not in namespace:
+        assert callable(namespace["test_tool_holds_while_the_forearm_is_pushed"])
+        return
     plant = namespace["plant"]
     ctx = plant.GetMyContextFromRoot(namespace["simulator"].get_context())
     q = plant.GetPositions(ctx)
