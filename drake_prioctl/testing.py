@@ -164,7 +164,7 @@ def _task_errors(metrics: dict, log: dict) -> tuple[dict, dict]:
 
 
 def simulate(
-    scenario_or_diagram: str | Path | Scenario,
+    scenario_or_diagram,
     seconds: float,
     *,
     pushes: Sequence[PushConfig | dict] = (),
@@ -174,37 +174,60 @@ def simulate(
     robot: str | None = None,
     out_dir: str | Path | None = None,
     figures: bool = False,
+    plant=None,
+    controller=None,
 ) -> Result:
-    """Run a scenario for `seconds` of simulated time and return its `Result`.
+    """Run a scenario, or a Diagram of one's own, for `seconds` of simulated time and return
+    its `Result`.
 
-    `pushes` are added to the scenario's own (drop those with the override "pushes=[]");
-    `q_initial` replaces the starting configuration; `seed` is added to the seeds of the F/T
-    sensor's and the sensing chain's noise, so 0 keeps the scenario's own noise and the same
-    call gives the same numbers. `overrides` and `robot` are applied first, as `--set` and
-    `--robot` are. With `out_dir`, metrics.json, log.npz, scenario.yaml (and with `figures` the
-    figures) are written there, and failed assertions name that folder.
+    A scenario is a shipped name, a YAML path or a Scenario. `pushes` are added to its own
+    (drop those with the override "pushes=[]"); `q_initial` replaces the starting
+    configuration; `seed` is added to the seeds of the F/T sensor's and the sensing chain's
+    noise, so 0 keeps the scenario's own noise and the same call gives the same numbers.
+    `overrides` and `robot` are applied first, as `--set` and `--robot` are. With `out_dir`,
+    metrics.json, log.npz, scenario.yaml (and with `figures` the figures) are written there,
+    and failed assertions name that folder.
 
-    A Diagram of one's own is not run here: the scenario is what the controller, the station
-    and the metrics are built from, so a set-up is tested through its scenario.
+    A Diagram built around `PrioritizedController` is run as it was built, from `q_initial`
+    (the controller's scenario's by default) at rest: pass the `plant` and the `controller`
+    inside it. What the controller exports (each level's task error, its torques, the
+    hierarchy, the supervisor's state) is logged, so the assertions read it as they read a
+    scenario's run. Pushes, overrides and seeds belong to the scenario path: the Diagram is
+    the user's, and this does not rewire it.
     """
-    from drake_prioctl import run
+    from pydrake.systems.framework import Diagram
 
+    duration = _seconds(seconds)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError("seed", seed, "a non-negative integer")
+    if isinstance(scenario_or_diagram, Diagram):
+        for name, value in (("pushes", pushes), ("overrides", overrides)):
+            if list(value):
+                raise ConfigError(
+                    name, list(value), "none with a Diagram (a scenario's run has them)"
+                )
+        for name, value in (("seed", seed), ("robot", robot)):
+            if value:
+                raise ConfigError(name, value, "none with a Diagram (a scenario's run has it)")
+        return _simulate_diagram(
+            scenario_or_diagram, duration, plant, controller, q_initial, out_dir
+        )
+    if plant is not None or controller is not None:
+        raise ConfigError(
+            "plant", type(plant).__name__, "plant= and controller= only with a Diagram"
+        )
     if not isinstance(scenario_or_diagram, str | Path | Scenario):
         raise ConfigError(
             "scenario_or_diagram",
             type(scenario_or_diagram).__name__,
-            "a shipped scenario name, a YAML path or a Scenario",
+            "a shipped scenario name, a YAML path, a Scenario or a Diagram",
         )
-    duration = _seconds(seconds)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ConfigError("seed", seed, "a non-negative integer")
+    from drake_prioctl import run
+
     s = make_scenario(scenario_or_diagram, overrides, robot)
     s.pushes = list(s.pushes) + [_push(p, k) for k, p in enumerate(pushes)]
     if q_initial is not None:
-        q = np.asarray(q_initial, dtype=float).ravel()
-        if q.size != len(s.q_initial) or not np.all(np.isfinite(q)):
-            raise ConfigError("q_initial", list(q_initial), f"{len(s.q_initial)} finite angles")
-        s.q_initial = [float(x) for x in q]
+        s.q_initial = _q_initial(q_initial, len(s.q_initial))
     s.sensor.seed += int(seed)
     s.sensing.seed += int(seed)
     s.duration = duration
@@ -212,6 +235,17 @@ def simulate(
     metrics, log = run.simulate(
         s, duration=duration, out_dir=out_dir, figures=figures, replay=False
     )
+    return _result(s, metrics, log, out_dir)
+
+
+def _q_initial(q_initial, n: int) -> list[float]:
+    q = np.asarray(q_initial, dtype=float).ravel()
+    if q.size != n or not np.all(np.isfinite(q)):
+        raise ConfigError("q_initial", list(q_initial), f"{n} finite angles")
+    return [float(x) for x in q]
+
+
+def _result(s: Scenario, metrics: dict, log: dict, out_dir) -> Result:
     errors, units = _task_errors(metrics, log)
     n = len(s.q_initial)
     rate = np.broadcast_to(np.asarray(s.limits.rate, dtype=float), (n,)).copy()
@@ -236,6 +270,105 @@ def simulate(
         velocity=_velocity_limits(s),
         out_dir=Path(out_dir) if out_dir is not None else None,
     )
+
+
+def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, out_dir) -> Result:
+    """Run a user's Diagram, logging the controller's exported ports every step as
+    `run.simulate` logs a scenario's, and measure it with the same functions."""
+    import json
+    import types
+
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import EventStatus
+
+    from drake_prioctl import run
+    from drake_prioctl.controller_diagram import PrioritizedController
+
+    if not isinstance(plant, MultibodyPlant):
+        raise ConfigError("plant", type(plant).__name__, "the MultibodyPlant inside the Diagram")
+    if not isinstance(controller, PrioritizedController):
+        raise ConfigError(
+            "controller", type(controller).__name__, "the PrioritizedController inside the Diagram"
+        )
+    s = controller._s  # the resolved scenario the controller was built from
+    n = plant.num_velocities()
+    if n != len(s.q_initial):
+        raise ConfigError("plant", f"{n} velocities", f"the controller's {len(s.q_initial)} joints")
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    try:
+        plant_ctx = plant.GetMyMutableContextFromRoot(root)
+        ctrl_ctx = controller.GetMyContextFromRoot(root)
+    except RuntimeError as e:
+        raise ConfigError("plant, controller", diagram.get_name(), "systems of this Diagram") from e
+    q0 = s.q_initial if q_initial is None else _q_initial(q_initial, len(s.q_initial))
+    plant.SetPositions(plant_ctx, q0)
+    plant.SetVelocities(plant_ctx, np.zeros(n))
+
+    def port(name):
+        return controller.GetOutputPort(name) if controller.HasOutputPort(name) else None
+
+    levels = [port(f"level_{k + 1}_task_error") for k in range(len(controller.tasks))]
+    named = {
+        "tau": port("torque_commanded"),
+        "tau_demand": port("torque_desired") or port("torque_commanded"),
+        "r": port("external_torque_estimated"),
+        "limiting": port("limiting_estimated"),
+        "sigma": port("relative_sigma_estimated"),
+        "safety": port("safety_state_estimated"),
+    }
+    rows = {key: [] for key in ("t", "q", "v", *named)}
+    errors = [[] for _ in levels]
+    snapshot, audit, ticks = port("hierarchy"), [0.0, 0.0], [0]
+
+    def monitor(context):
+        rows["t"].append(context.get_time())
+        rows["q"].append(plant.GetPositions(plant_ctx))
+        rows["v"].append(plant.GetVelocities(plant_ctx))
+        for key, p in named.items():
+            if p is not None:
+                rows[key].append(np.copy(p.Eval(ctrl_ctx)))
+        for k, p in enumerate(levels):
+            errors[k].append(np.copy(p.Eval(ctrl_ctx)))
+        if snapshot is not None and ticks[0] % 10 == 0:  # as often as run.simulate audits
+            e13, e14 = run.priority_residuals(snapshot.Eval(ctrl_ctx).hierarchy)
+            audit[:] = max(audit[0], e13), max(audit[1], e14)
+        ticks[0] += 1
+        if not np.all(np.isfinite(rows["tau"][-1])):
+            return EventStatus.Failed(diagram, "non-finite torque")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    log = {key: np.asarray(value) for key, value in rows.items()}
+    log["tau_applied"] = log["tau"]
+    log.update({f"error_level_{k + 1}": np.asarray(e) for k, e in enumerate(errors)})
+    t = log["t"]
+    during = np.zeros(t.size, dtype=bool)
+    tasks = []
+    for k, level in enumerate(controller.tasks):
+        start = 0
+        for task in level:
+            e = log[f"error_level_{k + 1}"][:, start : start + task.dim]
+            start += task.dim
+            tasks.append(run._task_metrics(task, k + 1, e, t, during, duration))
+    events = port("singularity_events_estimated")
+    built = types.SimpleNamespace(scenario=s, controller=controller, plant=plant)
+    metrics = {"scenario": s.name, "robot": s.robot, "duration_s": float(t[-1]), "tasks": tasks}
+    metrics["priority_audit"] = (
+        {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]} if snapshot else None
+    )
+    metrics["nullspace"] = {"per_push": []}
+    metrics.update(run.safety_metrics(built, log, list(events.Eval(ctrl_ctx)) if events else None))
+    if out_dir is not None:
+        out = run.prepare_output(out_dir)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        np.savez_compressed(out / "log.npz", **log)
+    s = copy.deepcopy(s)
+    s.pushes, s.q_initial = [], list(q0)
+    return _result(s, metrics, log, out_dir)
 
 
 def _table(header: str, rows: list[tuple], result: Result) -> str:

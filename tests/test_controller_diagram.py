@@ -1,10 +1,8 @@
 """The controller and the simulated robot as Diagrams: the controller alone on a plain plant,
 and the exported port names, which are API."""
 
-import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer
 
@@ -13,6 +11,7 @@ from drake_prioctl.controller_diagram import PrioritizedController
 from drake_prioctl.models import add_robot
 from drake_prioctl.overrides import for_robot
 from drake_prioctl.scenarios import load_scenario, resolved
+from drake_prioctl.testing import assert_tasks_hold, simulate
 
 
 def _input_names(system) -> list[str]:
@@ -26,7 +25,7 @@ def _output_names(system) -> list[str]:
 def test_controller_alone_holds_case3_targets_on_a_plain_iiwa_plant():
     """PrioritizedController needs no station: on a bare iiwa MultibodyPlant (no scene graph,
     no sensing chain), fed the plant's state and its applied torque, it holds Case III's
-    position targets to within 1e-6 m for a second."""
+    position targets to within 1e-6 m for a second (testing.simulate runs the Diagram)."""
     s = resolved(for_robot(load_scenario("case3"), "iiwa14"))
     builder = DiagramBuilder()
     plant = builder.AddSystem(MultibodyPlant(s.time_step))
@@ -43,19 +42,9 @@ def test_controller_alone_holds_case3_targets_on_a_plain_iiwa_plant():
             builder.Connect(plant.get_net_actuation_output_port(), controller.GetInputPort(name))
     builder.Connect(controller.GetOutputPort("torque_commanded"), plant.get_actuation_input_port())
     diagram = builder.Build()
-    simulator = Simulator(diagram)
-    root = simulator.get_mutable_context()
-    plant.SetPositions(plant.GetMyMutableContextFromRoot(root), s.q_initial)
-    controller_ctx = controller.GetMyContextFromRoot(root)
-    simulator.Initialize()
-    peak = 0.0
-    for k in range(1, 101):
-        simulator.AdvanceTo(0.01 * k)
-        for i in range(len(s.levels)):
-            error = controller.GetOutputPort(f"level_{i + 1}_task_error").Eval(controller_ctx)
-            peak = max(peak, float(np.abs(error).max()))
-    assert root.get_time() == pytest.approx(1.0)
-    assert peak < 1e-6, peak
+    result = simulate(diagram, 1.0, plant=plant, controller=controller)
+    assert result.t[-1] == pytest.approx(1.0)
+    assert_tasks_hold(result, 1e-6, during="run")
 
 
 def test_exported_port_names():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.scenarios import PushConfig
+from drake_prioctl.scenarios import PushConfig, resolved
 from drake_prioctl.testing import (
     assert_null_space_yields,
     assert_priority,
@@ -169,3 +169,50 @@ def test_plugin_is_harmless_where_unused():
     )
     assert run.returncode == 0, run.stderr[-2000:]
     assert "@pytest.mark.slow" in run.stdout
+
+
+def _plain_iiwa_diagram():
+    """Case III's controller alone on a bare iiwa plant, as tests/test_controller_diagram.py
+    builds it: the user's own Diagram."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Demultiplexer
+
+    from drake_prioctl.controller_diagram import PrioritizedController
+    from drake_prioctl.models import add_robot
+
+    s = resolved(make_scenario("case3", robot="iiwa14"))
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MultibodyPlant(s.time_step))
+    add_robot(plant, "iiwa14")
+    plant.Finalize()
+    controller = builder.AddSystem(PrioritizedController(scenario=s))
+    split = builder.AddSystem(Demultiplexer([plant.num_positions(), plant.num_velocities()]))
+    builder.Connect(plant.get_state_output_port(), split.get_input_port())
+    builder.Connect(split.get_output_port(0), controller.GetInputPort("position_measured"))
+    builder.Connect(split.get_output_port(1), controller.GetInputPort("velocity_estimated"))
+    for name in ("torque_applied", "torque_measured"):
+        if controller.HasInputPort(name):
+            builder.Connect(plant.get_net_actuation_output_port(), controller.GetInputPort(name))
+    builder.Connect(controller.GetOutputPort("torque_commanded"), plant.get_actuation_input_port())
+    return builder.Build(), plant, controller
+
+
+def test_a_users_own_diagram(tmp_path):
+    """A Diagram built around PrioritizedController runs as built; its exported ports are
+    logged and the same assertions read them; what it cannot take is refused in one line."""
+    diagram, plant, controller = _plain_iiwa_diagram()
+    result = simulate(diagram, 0.3, plant=plant, controller=controller, out_dir=tmp_path)
+    assert set(result.errors) == {"ee_xyz", "wrist_xy"} and result.t[-1] == pytest.approx(0.3)
+    assert_tasks_hold(result, 1e-6, during="run")
+    assert_priority(result)
+    assert_within_limits(result)
+    assert (tmp_path / "metrics.json").exists() and (tmp_path / "log.npz").exists()
+    with pytest.raises(AssertionError, match=f"(?s)FAIL.*run folder: {tmp_path}"):
+        assert_tasks_hold(result, 1e-30, during="run")
+    with pytest.raises(ConfigError, match="^pushes: got "):
+        simulate(diagram, 0.1, plant=plant, controller=controller, pushes=[FAR])
+    with pytest.raises(ConfigError, match="^controller: got 'NoneType'"):
+        simulate(diagram, 0.1, plant=plant)
+    with pytest.raises(ConfigError, match="^plant: got "):
+        simulate("case3", 0.1, plant=plant)
