@@ -160,13 +160,17 @@ def test_the_plugin_is_the_installed_one(prioctl_scenario):
     )
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "DRAKE_PRIOCTL_JIT")}
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
-    run = subprocess.run(
-        [str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_mine.py"],
-        cwd=work,
-        capture_output=True,
-        text=True,
-        timeout=900,
-        env=env,
-    )
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
-    assert "2 passed" in run.stdout, run.stdout[-3000:]
+    # Loaded by its entry point alone, and with `-p drake_prioctl.pytest_plugin` beside it (as
+    # tests/test_testing.py runs the example): the entry point's name is the module's, so the
+    # plugin is registered once.
+    for extra in ([], ["-p", "drake_prioctl.pytest_plugin"]):
+        run = subprocess.run(
+            [str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", *extra, "test_mine.py"],
+            cwd=work,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            env=env,
+        )
+        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+        assert "2 passed" in run.stdout, run.stdout[-3000:]
