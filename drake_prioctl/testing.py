@@ -8,9 +8,11 @@ A test of one's own arm, tasks and pushes reads as the promise it checks::
     assert_within_limits(result)
 
 `simulate` is `drake_prioctl.run.simulate` with the knobs a test turns (a duration, extra pushes,
-an initial configuration, overrides, a noise seed) and a `Result` that holds the numbers the
-assertions read. Each assertion fails with a small table of what was measured against what was
-asked, and names the run's folder when the run wrote one, so a red test can be looked at.
+an initial configuration, overrides, a noise seed), or a user's own Diagram around
+`PrioritizedController` run as built, and a `Result` that holds the numbers the assertions
+read, the same for both. Each assertion fails with a small table of what was measured against
+what was asked, and names the run's folder when the run wrote one, so a red test can be looked
+at.
 """
 
 from __future__ import annotations
@@ -43,8 +45,11 @@ class Result:
 
     `errors` maps each task's name to its error norm at every logged tick (orientation tasks:
     the angle [rad]), on the time base `t`; `peaks` and `peaks_during_pushes` are the largest
-    of them (metrics.json's `peak_error`, `peak_error_during_pushes`). `metrics` and `log` are
-    `drake_prioctl.run.simulate`'s, whole, for anything the fields below do not lift out.
+    of them (metrics.json's `peak_error`, `peak_error_during_pushes`). `tau_applied` is the
+    torque the controller sends after its limiter (the log's `tau`, what metrics.json's limits
+    measure), `tau_demand` the torque it asked for before it. `effort`, `rate` (0: none) and
+    `velocity` are the limits `assert_within_limits` holds the run to. `metrics` and `log` are
+    `drake_prioctl.run.simulate`'s, whole, for anything the fields do not lift out.
     """
 
     scenario: Scenario
