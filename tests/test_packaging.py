@@ -122,7 +122,12 @@ def test_wheel_holds_the_pytest_plugin(wheel):
     pytest11 entry point, so pytest loads it wherever the wheel is installed."""
     archive = zipfile.ZipFile(wheel)
     names = set(archive.namelist())
-    assert {"drake_prioctl/testing.py", "drake_prioctl/pytest_plugin.py"} <= names
+    assert {
+        "drake_prioctl/testing/__init__.py",
+        "drake_prioctl/testing/simulation.py",
+        "drake_prioctl/testing/assertions.py",
+        "drake_prioctl/pytest_plugin.py",
+    } <= names
     (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
     text = archive.read(entry_points).decode()
     assert "[pytest11]" in text and "drake_prioctl.pytest_plugin" in text
