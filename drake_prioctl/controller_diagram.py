@@ -81,7 +81,8 @@ class PrioritizedController(Diagram):
     `torque_desired` is the demand before the limits, `torque_unlimited` the plain sum τ of
     eq 19 (both equal to `torque_commanded` without limits).
 
-    Attributes: `model_plant`, `tasks` (the task objects of each level), `levels` (their
+    Attributes: `model_plant`, `scenario` (the resolved scenario it was built from), `tasks`
+    (the task objects of each level), `levels` (their
     TaskLevelControllers), `hierarchy`, `observer`, `limiter` (or None), `effort`,
     `command_source` (the leaf output port behind `torque_commanded`) and `systems`, its parts
     by name with the model under "model_plant".
@@ -228,6 +229,7 @@ class PrioritizedController(Diagram):
         self.set_name("controller")
         del self._builder
         self.model_plant = model_plant
+        self.scenario = s
         self.levels = level_systems
         self.tasks = levels
         self.hierarchy = hierarchy

@@ -312,7 +312,13 @@ def _task_metrics(
 
 def push_intervals(built: BuiltScenario) -> list[dict]:
     """The push intervals, overlapping pushes merged, labelled A, B, C, … as in the paper."""
-    spans = sorted((p.start, p.end) for p in built.station.pushes.pushes)
+    return merged_intervals(built.station.pushes.pushes)
+
+
+def merged_intervals(pushes) -> list[dict]:
+    """The intervals of `pushes` (each with a start and an end), overlapping ones merged,
+    labelled A, B, C, …"""
+    spans = sorted((p.start, p.end) for p in pushes)
     merged: list[list[float]] = []
     for start, end in spans:
         if merged and start <= merged[-1][1]:
@@ -320,6 +326,50 @@ def push_intervals(built: BuiltScenario) -> list[dict]:
         else:
             merged.append([start, end])
     return [{"label": chr(ord("A") + i), "start": a, "end": b} for i, (a, b) in enumerate(merged)]
+
+
+def nullspace_metrics(s: Scenario, pushes, log: dict[str, np.ndarray]) -> dict:
+    """The `nullspace` section of metrics.json: the joints' deflection from q_d, and each
+    push's yield (`pushes`: the run's Push schedule)."""
+    t = log["t"]
+    q_d = np.asarray(s.nullspace.q_desired)
+    dq = np.abs(log["q"] - q_d).max(axis=1)
+    per_push = []
+    starts = sorted({p.start for p in pushes})
+    spans = merged_intervals(pushes)
+    for i, p in enumerate(pushes):
+        window = (t >= p.start) & (t <= p.end)
+        later = [st for st in starts if st >= p.end]
+        after_t = later[0] if later else t[-1]
+        idx = int(np.searchsorted(t, after_t) - 1)
+        # The yield: the joints' motion from just before the push's interval (overlapping
+        # pushes merged) — with the tasks exact, what the null space gave way. |q − q_d| alone
+        # also holds the tasks' own motion away from q_d (Case I's 4 cm descent: 0.07 rad).
+        span = next(sp for sp in spans if sp["start"] <= p.start <= sp["end"])
+        before = max(int(np.searchsorted(t, span["start"])) - 1, 0)
+        moved = np.abs(log["q"] - log["q"][before]).max(axis=1)
+        per_push.append(
+            {
+                "push": i,
+                "body": p.body,
+                "peak_deflection_rad": float(dq[window].max()) if window.any() else 0.0,
+                "time_after_s": float(t[idx]),
+                "deflection_after_rad": float(dq[idx]),
+                "time_before_s": float(t[before]),
+                "peak_yield_rad": float(moved[window].max()) if window.any() else 0.0,
+                "yield_after_rad": float(moved[idx]),
+            }
+        )
+    return {
+        "units": "rad",
+        "q_desired": [float(v) for v in q_d],
+        "peak_joint_deflection": float(dq.max()),
+        "final_joint_error": float(dq[-1]),
+        "peak_push_yield": max((e["peak_yield_rad"] for e in per_push), default=0.0),
+        "largest_yield_after": max((e["yield_after_rad"] for e in per_push), default=0.0),
+        "per_push": per_push,
+        "stick_band": stick_band(s),
+    }
 
 
 def stick_band(s: Scenario) -> float:
@@ -408,45 +458,7 @@ def compute_metrics(
             metrics["observer_estimate"]["rms_error_vs_pushes_tared"] = float(
                 np.sqrt(np.mean(tared**2))
             )
-    q_d = np.asarray(s.nullspace.q_desired)
-    dq = np.abs(log["q"] - q_d).max(axis=1)
-    per_push = []
-    pushes = built.station.pushes.pushes
-    starts = sorted({p.start for p in pushes})
-    spans = push_intervals(built)
-    for i, p in enumerate(pushes):
-        window = (t >= p.start) & (t <= p.end)
-        later = [st for st in starts if st >= p.end]
-        after_t = later[0] if later else t[-1]
-        idx = int(np.searchsorted(t, after_t) - 1)
-        # The yield: the joints' motion from just before the push's interval (overlapping
-        # pushes merged) — with the tasks exact, what the null space gave way. |q − q_d| alone
-        # also holds the tasks' own motion away from q_d (Case I's 4 cm descent: 0.07 rad).
-        span = next(sp for sp in spans if sp["start"] <= p.start <= sp["end"])
-        before = max(int(np.searchsorted(t, span["start"])) - 1, 0)
-        moved = np.abs(log["q"] - log["q"][before]).max(axis=1)
-        per_push.append(
-            {
-                "push": i,
-                "body": p.body,
-                "peak_deflection_rad": float(dq[window].max()) if window.any() else 0.0,
-                "time_after_s": float(t[idx]),
-                "deflection_after_rad": float(dq[idx]),
-                "time_before_s": float(t[before]),
-                "peak_yield_rad": float(moved[window].max()) if window.any() else 0.0,
-                "yield_after_rad": float(moved[idx]),
-            }
-        )
-    metrics["nullspace"] = {
-        "units": "rad",
-        "q_desired": [float(v) for v in q_d],
-        "peak_joint_deflection": float(dq.max()),
-        "final_joint_error": float(dq[-1]),
-        "peak_push_yield": max((e["peak_yield_rad"] for e in per_push), default=0.0),
-        "largest_yield_after": max((e["yield_after_rad"] for e in per_push), default=0.0),
-        "per_push": per_push,
-        "stick_band": stick_band(s),
-    }
+    metrics["nullspace"] = nullspace_metrics(s, built.station.pushes.pushes, log)
     metrics["priority_audit"] = (
         {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]}
         if built.controller.hierarchy is not None

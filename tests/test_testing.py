@@ -15,6 +15,7 @@ import pytest
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.scenarios import PushConfig, resolved
 from drake_prioctl.testing import (
+    add_pushes,
     assert_null_space_yields,
     assert_priority,
     assert_tasks_hold,
@@ -171,9 +172,9 @@ def test_plugin_is_harmless_where_unused():
     assert "@pytest.mark.slow" in run.stdout
 
 
-def _plain_iiwa_diagram():
+def _plain_iiwa_diagram(pushes=()):
     """Case III's controller alone on a bare iiwa plant, as tests/test_controller_diagram.py
-    builds it: the user's own Diagram."""
+    builds it: the user's own Diagram, with `pushes` added while it is built."""
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import Demultiplexer
@@ -195,6 +196,8 @@ def _plain_iiwa_diagram():
         if controller.HasInputPort(name):
             builder.Connect(plant.get_net_actuation_output_port(), controller.GetInputPort(name))
     builder.Connect(controller.GetOutputPort("torque_commanded"), plant.get_actuation_input_port())
+    if pushes:
+        add_pushes(builder, plant, pushes)
     return builder.Build(), plant, controller
 
 
@@ -216,3 +219,17 @@ def test_a_users_own_diagram(tmp_path):
         simulate(diagram, 0.1, plant=plant)
     with pytest.raises(ConfigError, match="^plant: got "):
         simulate("case3", 0.1, plant=plant)
+
+
+def test_pushes_on_a_users_own_diagram():
+    """Pushes added while building one's own Diagram (`add_pushes`) are found by `simulate`: the
+    run is measured during them, and the null space's yield to a far push is measured."""
+    push = PushConfig(
+        body="iiwa_link_3", point=[0, 0, 0.12], force=[0, 20, 0], start=0.1, end=0.6, ramp=0.1
+    )
+    diagram, plant, controller = _plain_iiwa_diagram(pushes=[push])
+    result = simulate(diagram, 1.0, plant=plant, controller=controller)
+    assert result.pushes == [push]
+    assert_tasks_hold(result, 1e-4, during="pushes")
+    assert result.peaks_during_pushes["ee_xyz"] > 0.0
+    assert result.metrics["nullspace"]["per_push"][0]["peak_yield_rad"] > 0.01

@@ -21,10 +21,11 @@ from drake_prioctl.testing.assertions import (
     assert_tasks_hold,
     assert_within_limits,
 )
-from drake_prioctl.testing.simulation import Result, make_scenario, simulate
+from drake_prioctl.testing.simulation import Result, add_pushes, make_scenario, simulate
 
 __all__ = [
     "Result",
+    "add_pushes",
     "assert_null_space_yields",
     "assert_priority",
     "assert_tasks_hold",

@@ -172,8 +172,9 @@ def simulate(
     (the controller's scenario's by default) at rest: pass the `plant` and the `controller`
     inside it. What the controller exports (each level's task error, its torques, the
     hierarchy, the supervisor's state) is logged, so the assertions read it as they read a
-    scenario's run. Pushes, overrides and seeds belong to the scenario path: the Diagram is
-    the user's, and this does not rewire it.
+    scenario's run. Its pushes are added while it is built, with `add_pushes`; the run finds
+    them there. Overrides and seeds belong to the scenario path: the Diagram is the user's,
+    and this does not rewire it.
     """
     from pydrake.systems.framework import Diagram
 
@@ -181,11 +182,17 @@ def simulate(
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ConfigError("seed", seed, "a non-negative integer")
     if isinstance(scenario_or_diagram, Diagram):
-        for name, value in (("pushes", pushes), ("overrides", overrides)):
-            if list(value):
-                raise ConfigError(
-                    name, list(value), "none with a Diagram (a scenario's run has them)"
-                )
+        if list(pushes):
+            raise ConfigError(
+                "pushes",
+                list(pushes),
+                "none with a Diagram: add them while building it, with "
+                "drake_prioctl.testing.add_pushes(builder, plant, pushes)",
+            )
+        if list(overrides):
+            raise ConfigError(
+                "overrides", list(overrides), "none with a Diagram (a scenario's run has them)"
+            )
         for name, value in (("seed", seed), ("robot", robot)):
             if value:
                 raise ConfigError(name, value, "none with a Diagram (a scenario's run has it)")
@@ -252,6 +259,43 @@ def _result(s: Scenario, metrics: dict, log: dict, out_dir) -> Result:
     )
 
 
+def add_pushes(builder, plant, pushes: Sequence[PushConfig | dict]):
+    """Pushes on the `plant` of one's own Diagram, while it is being built in `builder`: a
+    PushSource named "pushes" drives the plant's applied spatial forces, and `simulate` of the
+    built Diagram finds it and measures the run "during the pushes" as a scenario's. Returns
+    the PushSource."""
+    from drake_prioctl.systems.pushes import Push, PushSource
+
+    configs = [_push(p, k) for k, p in enumerate(pushes)]
+    source = builder.AddNamedSystem(
+        "pushes",
+        PushSource(
+            plant=plant,
+            pushes=[
+                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
+                for p in configs
+            ],
+        ),
+    )
+    builder.Connect(
+        source.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
+    )
+    builder.Connect(plant.get_state_output_port(), source.GetInputPort("state"))
+    return source
+
+
+def _diagram_pushes(diagram) -> list:
+    """The Push schedules of the PushSources directly inside `diagram` (`add_pushes`)."""
+    from drake_prioctl.systems.pushes import PushSource
+
+    return [
+        p
+        for system in diagram.GetSystems()
+        if isinstance(system, PushSource)
+        for p in system.pushes
+    ]
+
+
 def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, out_dir) -> Result:
     """Run a user's Diagram, logging the controller's exported ports every step as
     `run.simulate` logs a scenario's, and measure it with the same functions."""
@@ -271,7 +315,7 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
         raise ConfigError(
             "controller", type(controller).__name__, "the PrioritizedController inside the Diagram"
         )
-    s = controller._s  # the resolved scenario the controller was built from
+    s = controller.scenario
     n = plant.num_velocities()
     if n != len(s.q_initial):
         raise ConfigError("plant", f"{n} velocities", f"the controller's {len(s.q_initial)} joints")
@@ -326,7 +370,10 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
     log["tau_applied"] = log["tau"]
     log.update({f"error_level_{k + 1}": np.asarray(e) for k, e in enumerate(errors)})
     t = log["t"]
+    pushes = _diagram_pushes(diagram)
     during = np.zeros(t.size, dtype=bool)
+    for p in pushes:
+        during |= (t >= p.start) & (t <= p.end)
     tasks = []
     for k, level in enumerate(controller.tasks):
         start = 0
@@ -340,12 +387,23 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
     metrics["priority_audit"] = (
         {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]} if snapshot else None
     )
-    metrics["nullspace"] = {"per_push": []}
+    metrics["nullspace"] = run.nullspace_metrics(s, pushes, log)
     metrics.update(run.safety_metrics(built, log, list(events.Eval(ctrl_ctx)) if events else None))
     if out_dir is not None:
         out = run.prepare_output(out_dir)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         np.savez_compressed(out / "log.npz", **log)
     s = copy.deepcopy(s)
-    s.pushes, s.q_initial = [], list(q0)
+    s.pushes = [
+        PushConfig(
+            body=p.body,
+            point=list(p.point),
+            force=list(p.force),
+            start=p.start,
+            end=p.end,
+            ramp=p.ramp,
+        )
+        for p in pushes
+    ]
+    s.q_initial = list(q0)
     return _result(s, metrics, log, out_dir)
