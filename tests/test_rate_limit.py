@@ -15,12 +15,13 @@ from drake_prioctl import controller_diagram
 from drake_prioctl import run as run_module
 from drake_prioctl.controller_diagram import PrioritizedController
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
+from drake_prioctl.overrides import apply_overrides
 from drake_prioctl.run import engagement_event, simulate
 from drake_prioctl.scenarios import load_scenario, resolved
 from drake_prioctl.sweep import assignments_of, judge
 from drake_prioctl.systems.safety import LOOP_FAULT, TASKS, SafetySupervisor, supervise
 from drake_prioctl.systems.watchdog import LoopWatchdog, initial_memory, quiet, watch
+from drake_prioctl.testing import make_scenario
 
 H = 1e-3
 V_MAX = np.full(7, 2.0)
@@ -230,11 +231,6 @@ def test_joined_grid_keys_and_judge():
     assert judge(t, bad, late, **hold)["outcome"] == "caught_late"
 
 
-def _scenario(name, robot, *sets):
-    s = for_robot(load_scenario(name), robot)
-    return apply_overrides(s, [parse_assignment(a) for a in sets])
-
-
 def _peak_after(log, level, after):
     late = log["t"] > after
     return float(np.linalg.norm(log[f"error_level_{level}"][late], axis=1).max())
@@ -244,7 +240,7 @@ def test_iiwa_holds_with_one_tick_of_delay():
     """The headline of the defect: Case III on the iiwa 14 at the shipped gains with one tick of
     command delay holds its flange within 1 mm from 1 s on (it swung by 134 mm), the limiter
     rarely acts, and no safety event is needed."""
-    s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=1")
+    s = make_scenario("case3", ["sensing.command_delay_ticks=1"], "iiwa14")
     metrics, log = simulate(s, duration=3.0, figures=False, replay=False)
     assert _peak_after(log, 1, 1.0) < 1e-3
     assert metrics["limits"]["saturated_fraction"] < 0.01
@@ -263,7 +259,7 @@ def test_watchdog_catches_the_stale_rate_box(monkeypatch):
     exec(stale, namespace)
     monkeypatch.setattr(PrioritizedController, "_add_limiter", namespace["_add_limiter"])
     monkeypatch.setattr(run_module, "start_command_lines", lambda built, context: None)
-    s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=1")
+    s = make_scenario("case3", ["sensing.command_delay_ticks=1"], "iiwa14")
     metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
     events = metrics["safety"]["events"]
     assert [e["kind"] for e in events] == ["loop_fault"]
@@ -276,12 +272,13 @@ def test_a_loop_that_needs_more_torque_rate_than_the_limit_is_caught():
     1 N·m/ms on a large share of its ticks (stable without the rate limit; with it, quiet for a
     while, then swinging): the watchdog hands it to the joint impedance within 0.1 s of level 1
     leaving its 1 mm band."""
-    s = _scenario(
+    s = make_scenario(
         "case3_real",
-        None,
-        "levels[0].tasks[0].kp=[14400.0]",
-        "levels[0].tasks[0].kd=[240.0]",
-        "sensing.command_delay_ticks=2",
+        [
+            "levels[0].tasks[0].kp=[14400.0]",
+            "levels[0].tasks[0].kd=[240.0]",
+            "sensing.command_delay_ticks=2",
+        ],
     )
     metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
     events = metrics["safety"]["events"]
@@ -294,6 +291,6 @@ def test_a_loop_that_needs_more_torque_rate_than_the_limit_is_caught():
 def test_the_delay_line_starts_with_the_first_command():
     """With a command delay the plant holds the first command from the first step: no fall
     under gravity for k ticks (which the rate limit would then clip)."""
-    s = _scenario("case3", "iiwa14", "sensing.command_delay_ticks=3")
+    s = make_scenario("case3", ["sensing.command_delay_ticks=3"], "iiwa14")
     _, log = simulate(s, duration=0.01, figures=False, replay=False)
     np.testing.assert_allclose(log["tau_applied"][1], log["tau"][0], atol=1e-9)

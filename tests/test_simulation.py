@@ -7,6 +7,8 @@ import pytest
 
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario
+from drake_prioctl.testing import assert_tasks_hold
+from drake_prioctl.testing import simulate as run_setup
 
 
 def _moving_case3(discretisation: str):
@@ -45,28 +47,23 @@ def test_observer_tracks_constant_push(discretisation, constant_push_run):
 def case3_runs(request):
     """Case III with and without the observer: through the far push A and the push B at the task
     point (default suite), or whole (slow)."""
-    s = load_scenario("case3")
-    on, log_on = simulate(s, compensate=True, duration=request.param)
-    off, log_off = simulate(s, compensate=False, duration=request.param)
-    return s, on, log_on, off, log_off
-
-
-def _task(metrics, name):
-    return next(t for t in metrics["tasks"] if t["name"] == name)
+    seconds = request.param or load_scenario("case3").duration
+    on = run_setup("case3", seconds)
+    off = run_setup("case3", seconds, overrides=["observer.compensate=false"])
+    return on, off
 
 
 def test_case3_tasks_stay_exact_with_observer(case3_runs):
     """Case III with the observer: under the pushes the level-1 EE error peak is ≤ 1 mm and the
     level-2 wrist error ≤ 2 mm."""
-    _, on, _, _, _ = case3_runs
-    assert _task(on, "ee_xyz")["peak_error_during_pushes"] <= 1e-3
-    assert _task(on, "wrist_xy")["peak_error_during_pushes"] <= 2e-3
+    on, _ = case3_runs
+    assert_tasks_hold(on, {"ee_xyz": 1e-3, "wrist_xy": 2e-3}, during="pushes")
 
 
 def test_case3_nullspace_yields_and_returns(case3_runs):
     """The far push deflects the joints in the null space; after it they return within 0.01 rad
     of q_d; a push right at the task point moves the configuration much less."""
-    _, on, _, _, _ = case3_runs
+    on = case3_runs[0].metrics
     far, at_task = on["nullspace"]["per_push"][0], on["nullspace"]["per_push"][1]
     assert far["body"] == "lwr_3_link" and at_task["body"] == "lwr_7_link"
     assert far["peak_deflection_rad"] > 0.03
@@ -77,17 +74,14 @@ def test_case3_nullspace_yields_and_returns(case3_runs):
 
 def test_case3_observer_off_is_worse(case3_runs):
     """Without the observer compensation the peak task error is at least 3× larger."""
-    _, on, _, off, _ = case3_runs
+    on, off = case3_runs
     for name in ("ee_xyz", "wrist_xy"):
-        assert (
-            _task(off, name)["peak_error_during_pushes"]
-            >= 3 * _task(on, name)["peak_error_during_pushes"]
-        )
+        assert off.peaks_during_pushes[name] >= 3 * on.peaks_during_pushes[name]
 
 
 def test_case3_priority_audit_and_estimate(case3_runs):
     """Over the run eqs 13 and 14 hold to 1e-9, and the estimate follows the pushes."""
-    _, on, log, _, _ = case3_runs
+    on, log = case3_runs[0].metrics, case3_runs[0].log
     assert on["priority_audit"]["eq13_max_residual"] < 1e-9
     assert on["priority_audit"]["eq14_max_residual"] < 1e-9
     assert on["observer_estimate"]["peak_true"] > 5.0
@@ -107,8 +101,7 @@ def test_case3_push_yield_is_measured_from_before_each_push(case3_runs):
     """Per push, the yield is the joints' motion from just before the push: for the first push
     (from rest at q_d) it equals the deflection from q_d, and a push at the task point yields
     far less than the far one."""
-    _, on, _, _, _ = case3_runs
-    ns = on["nullspace"]
+    ns = case3_runs[0].metrics["nullspace"]
     far, at_task = ns["per_push"][0], ns["per_push"][1]
     assert abs(far["peak_yield_rad"] - far["peak_deflection_rad"]) < 1e-3
     assert at_task["peak_yield_rad"] < 0.5 * far["peak_yield_rad"]
