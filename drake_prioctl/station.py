@@ -269,13 +269,19 @@ def add_joint_friction(
 def add_pushes(builder: DiagramBuilder, plant: MultibodyPlant, scenario: Scenario) -> PushSource:
     """The scenario's pushes as a PushSource named "pushes", driving the plant's applied spatial
     forces (the scenario is read as given: pass a resolved one)."""
+    return add_push_source(builder, plant, scenario.pushes)
+
+
+def add_push_source(builder: DiagramBuilder, plant: MultibodyPlant, configs) -> PushSource:
+    """`configs` (PushConfigs, checked) as a PushSource named "pushes" on `plant`: its spatial
+    forces drive the plant, and it reads the plant's state for its ground truth."""
     pushes = builder.AddNamedSystem(
         "pushes",
         PushSource(
             plant=plant,
             pushes=[
                 Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
-                for p in scenario.pushes
+                for p in configs
             ],
         ),
     )

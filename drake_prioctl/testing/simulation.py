@@ -264,24 +264,9 @@ def add_pushes(builder, plant, pushes: Sequence[PushConfig | dict]):
     PushSource named "pushes" drives the plant's applied spatial forces, and `simulate` of the
     built Diagram finds it and measures the run "during the pushes" as a scenario's. Returns
     the PushSource."""
-    from drake_prioctl.systems.pushes import Push, PushSource
+    from drake_prioctl.station import add_push_source
 
-    configs = [_push(p, k) for k, p in enumerate(pushes)]
-    source = builder.AddNamedSystem(
-        "pushes",
-        PushSource(
-            plant=plant,
-            pushes=[
-                Push(p.body, tuple(p.point), tuple(p.force), p.start, p.end, p.ramp)
-                for p in configs
-            ],
-        ),
-    )
-    builder.Connect(
-        source.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
-    )
-    builder.Connect(plant.get_state_output_port(), source.GetInputPort("state"))
-    return source
+    return add_push_source(builder, plant, [_push(p, k) for k, p in enumerate(pushes)])
 
 
 def _diagram_pushes(diagram) -> list:
