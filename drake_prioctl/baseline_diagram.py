@@ -9,9 +9,8 @@ from drake_prioctl.baselines.impedance import CartesianImpedanceController
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.baselines.monitor import TaskErrorMonitor
 from drake_prioctl.baselines.operational_space import OperationalSpaceController
-from drake_prioctl.controller_setup import check_joint_limits, make_tasks, state_input
+from drake_prioctl.controller_setup import model_and_tasks, state_input
 from drake_prioctl.scenarios import Scenario
-from drake_prioctl.scene import make_model_plant
 
 
 def make_baseline(plant: MultibodyPlant, scenario: Scenario, levels):
@@ -64,11 +63,7 @@ class BaselineController(Diagram):
     def __init__(self, *, scenario: Scenario, model_plant: MultibodyPlant | None = None):
         super().__init__()
         s = scenario
-        if model_plant is None:
-            model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
-        model = model_plant
-        check_joint_limits(model, s)
-        levels = make_tasks(model, s)
+        model, levels = model_and_tasks(s, model_plant)
         refuse_force_tasks(s.controller, levels)
         builder = DiagramBuilder()
         controller = builder.AddNamedSystem("controller", make_baseline(model, s, levels))

@@ -12,10 +12,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Adder
 
 from drake_prioctl.controller_setup import (
-    check_joint_limits,
     effort_limits,
     has_force,
-    make_tasks,
+    model_and_tasks,
     null_space_limits,
     singular_start,
     state_input,
@@ -24,7 +23,7 @@ from drake_prioctl.controller_setup import (
 )
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.scenarios import Scenario
-from drake_prioctl.scene import SENSOR_JOINT, make_model_plant
+from drake_prioctl.scene import SENSOR_JOINT
 from drake_prioctl.systems.controller import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
@@ -91,11 +90,8 @@ class PrioritizedController(Diagram):
     def __init__(self, *, scenario: Scenario, model_plant: MultibodyPlant | None = None):
         super().__init__()
         s = scenario
-        if model_plant is None:
-            model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
-        plant = model_plant
-        check_joint_limits(plant, s)
-        levels = make_tasks(plant, s)
+        plant, levels = model_and_tasks(s, model_plant)
+        model_plant = plant
         # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level
         # or a singular start is reported here, before anything is added to the builder.
         try:

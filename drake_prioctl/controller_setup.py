@@ -10,6 +10,7 @@ from pydrake.systems.primitives import Selector, SelectorParams
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import get_robot
 from drake_prioctl.scenarios import Scenario, finite_array
+from drake_prioctl.scene import make_model_plant
 from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
 
@@ -98,6 +99,18 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
                 tasks.append(OrientationTask(target=target, **common))
         levels.append(tasks)
     return levels
+
+
+def model_and_tasks(
+    s: Scenario, model_plant: MultibodyPlant | None = None
+) -> tuple[MultibodyPlant, list[list]]:
+    """The controller's model (`model_plant`, or `make_model_plant` of the scenario's robot and
+    tool), with q_initial and q_desired checked against its joint limits, and the task objects
+    of every level on it."""
+    if model_plant is None:
+        model_plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)
+    check_joint_limits(model_plant, s)
+    return model_plant, make_tasks(model_plant, s)
 
 
 def task_bounds(s: Scenario) -> dict[str, float]:
