@@ -34,7 +34,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder
 
-from drake_prioctl.baseline_diagram import BaselineController
+from drake_prioctl.baselines.diagram import BaselineController
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.builder import (
     BuiltScenario,
@@ -43,19 +43,13 @@ from drake_prioctl.builder import (
     add_scenario_scene,
     build_scenario,
 )
-from drake_prioctl.controller_diagram import PrioritizedController
+from drake_prioctl.controller.diagram import PrioritizedController
+from drake_prioctl.controller.safety import SingularityMonitor
+from drake_prioctl.models import make_model_plant
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import (
-    LevelConfig,
-    Scenario,
-    SensingConfig,
-    TaskConfig,
-    load_scenario,
-    resolved,
-)
-from drake_prioctl.scene import make_model_plant
-from drake_prioctl.station import SimulatedRobot
-from drake_prioctl.systems.safety import SingularityMonitor
+from drake_prioctl.scenario_world import SensingConfig
+from drake_prioctl.scenarios import LevelConfig, Scenario, TaskConfig, load_scenario, resolved
+from drake_prioctl.world.station import SimulatedRobot
 
 CONTROLLERS = (PrioritizedController, BaselineController)
 

@@ -1,9 +1,9 @@
 """The diagram builder: a resolved scenario as the simulated robot and its controller, connected.
 
-`build_scenario` joins a `SimulatedRobot` (station.py) and a `PrioritizedController` (or a
-baseline, baseline_diagram.py) port to port; `add_controller` wires the controller onto a
-plant of the user's own diagram. Imports run one way: builder → station, controller_diagram →
-scenarios (data) → systems → tasks / hierarchy.
+`build_scenario` joins a `SimulatedRobot` (world/station.py) and a `PrioritizedController`
+(controller/diagram.py; or a baseline, baselines/diagram.py) port to port; `add_controller` wires
+the controller onto a plant of the user's own diagram. Imports run one way: builder → world and
+controller → scenarios (data), models → errors.
 """
 
 import dataclasses
@@ -13,9 +13,9 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, OutputPort
 
-from drake_prioctl.baseline_diagram import BaselineController, make_baseline
-from drake_prioctl.controller_diagram import PrioritizedController
-from drake_prioctl.controller_setup import (
+from drake_prioctl.baselines.diagram import BaselineController, make_baseline
+from drake_prioctl.controller.diagram import PrioritizedController
+from drake_prioctl.controller.setup import (
     check_joint_limits,
     check_reach,
     effort_limits,
@@ -23,7 +23,7 @@ from drake_prioctl.controller_setup import (
 )
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.scenarios import Scenario, resolved
-from drake_prioctl.station import (
+from drake_prioctl.world.station import (
     SimulatedRobot,
     add_joint_friction,
     add_pushes,
@@ -158,7 +158,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     connect_controller(builder, controller, ports, [station.GetInputPort("torque_commanded")])
     systems = {**station.systems, **controller.systems}
     if meshcat is not None:
-        from drake_prioctl.visualization import add_visualization
+        from drake_prioctl.world.visualization import add_visualization
 
         meshcat = meshcat() if callable(meshcat) else meshcat
         systems.update(add_visualization(builder, station, meshcat))

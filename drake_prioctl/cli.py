@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from drake_prioctl import __version__
-from drake_prioctl.comparison import DISPLAY_UNITS
+from drake_prioctl.analysis.comparison import DISPLAY_UNITS
 from drake_prioctl.errors import (
     ConfigError,
     PrioctlError,
@@ -196,7 +196,7 @@ def _keep_serving(args) -> None:
     """With --meshcat, keep the page alive until Ctrl-C, unless --no-wait."""
     if not args.meshcat or args.no_wait:
         return
-    from drake_prioctl.visualization import shared_meshcat
+    from drake_prioctl.world.visualization import shared_meshcat
 
     url = shared_meshcat().web_url()
     print(f"Meshcat still serving at {url}; press Ctrl-C to quit", flush=True)
@@ -231,7 +231,7 @@ def cmd_run(args) -> int:
 
 def parse_controllers(text: str) -> list[str]:
     """'prioritized,osc' → ['prioritized', 'osc']; unknown or repeated names are a ConfigError."""
-    from drake_prioctl.baselines import CONTROLLERS
+    from drake_prioctl.scenarios import CONTROLLERS
 
     names = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in names if n not in CONTROLLERS]
@@ -244,7 +244,7 @@ def parse_controllers(text: str) -> list[str]:
 
 def compare_controllers(scenario, names: list[str], out: Path, args) -> int:
     """Run each controller on the same scenario; print and write the table and the figure."""
-    from drake_prioctl.comparison import controller_table, format_table, plot_controllers
+    from drake_prioctl.analysis.comparison import controller_table, format_table, plot_controllers
     from drake_prioctl.run import prepare_output
 
     for name in names:
@@ -266,7 +266,7 @@ def compare_controllers(scenario, names: list[str], out: Path, args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from drake_prioctl.figures import comparison_table, plot_tasks
+    from drake_prioctl.analysis.figures import comparison_table, plot_tasks
     from drake_prioctl.run import prepare_output
 
     scenario = _scenario_from_args(args)

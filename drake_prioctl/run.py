@@ -15,13 +15,13 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from drake_prioctl.analysis.conditioning import well_conditioned_errors
+from drake_prioctl.analysis.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.builder import BuiltScenario, build_scenario, start_command_lines
-from drake_prioctl.conditioning import well_conditioned_errors
-from drake_prioctl.disturbance import model_disturbance, split_residual_error
+from drake_prioctl.controller.watchdog import REASONS
 from drake_prioctl.errors import ConfigError, SimulationDiverged, caused_by_interrupt
-from drake_prioctl.robot_errors import friction_arrays, per_joint
+from drake_prioctl.scenario_world import friction_arrays, per_joint
 from drake_prioctl.scenarios import Scenario, resolved
-from drake_prioctl.systems.watchdog import REASONS
 
 
 def one_line(error: BaseException, limit: int = 200) -> str:
@@ -754,7 +754,7 @@ def simulate(
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         np.savez_compressed(out / "log.npz", **log)
         if figures and log["t"].size >= 2:
-            from drake_prioctl.figures import write_figures
+            from drake_prioctl.analysis.figures import write_figures
 
             write_figures(metrics, log, out)
     if interrupted:
@@ -800,7 +800,7 @@ def _start_meshcat():
     """The process's Meshcat, cleared and aimed at the arm. Drake's "listening" message is
     silenced: the replay alone needs no page open, and a live run prints its URL once the
     scenario has passed every check."""
-    from drake_prioctl.visualization import shared_meshcat
+    from drake_prioctl.world.visualization import shared_meshcat
 
     drake_log = logging.getLogger("drake")
     level = drake_log.level

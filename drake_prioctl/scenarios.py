@@ -14,22 +14,27 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
-from drake_prioctl.baselines import CONTROLLERS
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.models import ROBOTS, get_robot
-from drake_prioctl.robot_errors import (
+from drake_prioctl.models import ROBOTS, TOOL_TIP_FRAME, ToolConfig, get_robot
+from drake_prioctl.scenario_world import (
+    VELOCITY_SOURCES,
+    BoxConfig,
     JointFrictionConfig,
     LinkErrorConfig,
     PayloadConfig,
+    PushConfig,
     RobotErrorsConfig,
+    SensingConfig,
+    SensorConfig,
     validate_robot_errors,
 )
-from drake_prioctl.scene import TOOL_TIP_FRAME, BoxConfig, ToolConfig
 from drake_prioctl.schema_check import check_yaml
-from drake_prioctl.systems.observer import DISCRETISATIONS
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 TASK_KINDS = ("position", "orientation", "force")
+DISCRETISATIONS = ("trapezoidal", "momentum_balance")
+#: What the `controller:` field accepts: the paper's controller and the baselines.
+CONTROLLERS = ("prioritized", "osc", "osc_strict", "impedance", "joint_pd_id")
 #: Sane bounds, stated in the errors that refuse a value beyond them.
 MAX_DURATION = 600.0  # [s]
 MIN_TIME_STEP = 1e-4  # [s]
@@ -78,57 +83,6 @@ class TaskConfig:
     contact_threshold: float = 0.2
     kd_contact: list[float] = dataclasses.field(default_factory=list)
     integral_band: float = 0.0
-
-
-@dataclasses.dataclass
-class SensorConfig:
-    """The tool's force/torque sensor.
-
-    Keep each force task's contact_threshold above the noise (about 4 noise_std): the force
-    integral runs only in contact, and noise above the threshold would start it during the
-    approach.
-
-    Args:
-        noise_std: force noise [N] (off by default).
-        cutoff_hz: first-order low-pass cutoff [Hz]; 0 for no filter (default).
-        seed: noise seed.
-        bias: a constant force offset in the sensor frame [N] (an untared sensor).
-    """
-
-    noise_std: float = 0.0
-    cutoff_hz: float = 0.0
-    seed: int = 0
-    bias: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-
-VELOCITY_SOURCES = ("true", "differentiated")
-
-
-@dataclasses.dataclass
-class SensingConfig:
-    """What the controller reads of the robot, and how its command reaches the motors.
-
-    The defaults are the ideal robot (true state, no delay). On the LWR over FRI the controller
-    gets encoder positions and its torque command is applied about one 1 ms cycle later.
-
-    Args:
-        encoder_resolution: one encoder count [rad]; 0 for exact positions.
-        encoder_noise_std: noise on the positions before quantization [rad].
-        velocity: "true" (the simulator's q̇) or "differentiated" (a discrete derivative of the
-            measured positions, low-pass filtered at velocity_cutoff_hz).
-        velocity_cutoff_hz: the velocity filter's cutoff [Hz]; 0 for none.
-        command_delay_ticks: k, the ticks between the controller's command and the motors.
-        command_jitter_ticks: J, an extra random delay of 0…J ticks per tick (needs k ≥ 1).
-        seed: the seed of the encoder noise and of the jitter.
-    """
-
-    encoder_resolution: float = 0.0
-    encoder_noise_std: float = 0.0
-    velocity: str = "true"
-    velocity_cutoff_hz: float = 0.0
-    command_delay_ticks: int = 0
-    command_jitter_ticks: int = 0
-    seed: int = 0
 
 
 @dataclasses.dataclass
@@ -283,18 +237,6 @@ class SafetyConfig:
     limited_time: float = 0.3
     velocity_fraction: float = 1.0
     error_bound: float = 0.01
-
-
-@dataclasses.dataclass
-class PushConfig:
-    """A human push on the robot body (see systems.pushes.Push)."""
-
-    body: str = ""
-    point: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    force: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    start: float = 0.0
-    end: float = 0.0
-    ramp: float = 0.2
 
 
 @dataclasses.dataclass

@@ -30,11 +30,15 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
-from drake_prioctl.baselines import CONTROLLERS
+from drake_prioctl.analysis.sweep_maps import (
+    outcome_counts,
+    value_text,
+    write_maps,
+    write_outcome_map,
+)
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, parse_path
-from drake_prioctl.scenarios import Scenario, load_scenario, resolved
-from drake_prioctl.sweep_maps import outcome_counts, value_text, write_maps, write_outcome_map
+from drake_prioctl.scenarios import CONTROLLERS, Scenario, load_scenario, resolved
 
 SWEEP_KEYS = ("scenario", "grid", "controllers", "duration", "hold")
 FIXED_COLUMNS = ("controller", "status", "error")

@@ -1,7 +1,7 @@
 """My arm, my tasks and a 20 N push on the forearm: the tool holds within 0.1 mm, priority
 holds and no torque leaves its limits. Run it with `pytest examples/test_my_setup.py`."""
 
-from drake_prioctl.scenarios import PushConfig
+from drake_prioctl.scenario_world import PushConfig
 from drake_prioctl.testing import assert_priority, assert_tasks_hold, assert_within_limits
 
 KP, KD = 900.0, 60.0  # the tool task's gains

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import PushConfig
+from drake_prioctl.scenario_world import PushConfig
 
 
 @pytest.fixture

@@ -11,10 +11,9 @@ from drake_prioctl.baselines.monitor import TaskErrorMonitor
 from drake_prioctl.baselines.operational_space import OperationalSpaceController
 from drake_prioctl.builder import build_scenario, make_baseline, make_tasks
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.models import PAPER_Q
+from drake_prioctl.models import PAPER_Q, make_model_plant
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario, resolved
-from drake_prioctl.scene import make_model_plant
 
 KP, KD, K_NULL, D_NULL = 900.0, 60.0, 30.0, 6.0  # case3's gains
 

@@ -7,7 +7,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer
 
 from drake_prioctl.builder import build_scenario
-from drake_prioctl.controller_diagram import PrioritizedController
+from drake_prioctl.controller.diagram import PrioritizedController
 from drake_prioctl.models import add_robot
 from drake_prioctl.overrides import for_robot
 from drake_prioctl.scenarios import load_scenario, resolved
@@ -130,5 +130,7 @@ def test_controller_and_station_do_not_import_each_other():
                 found |= {alias.name for alias in node.names}
         return found
 
-    assert not {"drake_prioctl.station", "drake_prioctl.builder"} & imports("controller_diagram")
-    assert not {"drake_prioctl.controller_diagram", "drake_prioctl.builder"} & imports("station")
+    assert not {"drake_prioctl.world.station", "drake_prioctl.builder"} & imports(
+        "controller_diagram"
+    )
+    assert not {"drake_prioctl.controller.diagram", "drake_prioctl.builder"} & imports("station")

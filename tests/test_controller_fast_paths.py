@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_prioctl.models import PAPER_Q, add_robot
-from drake_prioctl.systems.controller import (
+from drake_prioctl.controller.task_systems import (
     ArmDynamicsSystem,
     TaskHierarchy,
     TaskLevelController,
     saturated_command,
 )
-from drake_prioctl.tasks import OrientationTask, PositionTask
+from drake_prioctl.controller.tasks import OrientationTask, PositionTask
+from drake_prioctl.models import PAPER_Q, add_robot
 
 
 @pytest.fixture(scope="module")

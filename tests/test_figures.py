@@ -5,9 +5,10 @@ import pytest
 from matplotlib.legend import Legend
 from matplotlib.transforms import Bbox
 
-from drake_prioctl import figures
+from drake_prioctl.analysis import figures
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import PushConfig, load_scenario
+from drake_prioctl.scenario_world import PushConfig
+from drake_prioctl.scenarios import load_scenario
 
 
 def _with_early_push(name: str, start: float, end: float):

@@ -13,13 +13,13 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from drake_prioctl.builder import build_scenario
+from drake_prioctl.controller.tasks import quaternion_error
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.models import PAPER_Q
+from drake_prioctl.models import PAPER_Q, SENSOR_JOINT, TOOL_TIP_FRAME, ToolConfig
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario
-from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, ToolConfig, add_scene
-from drake_prioctl.systems.sensor import ForceTorqueSensor
-from drake_prioctl.tasks import quaternion_error
+from drake_prioctl.world.ft_sensor import ForceTorqueSensor
+from drake_prioctl.world.scene import add_scene
 
 
 def _task(metrics, name):
@@ -317,8 +317,8 @@ def test_contact_weight_blends_the_damping_smoothly():
     """K_fd moves from kd to kd_contact with a C¹ weight of |f_f|: 0 below the contact
     threshold, 1 from |f_d| on, monotone between (so no torque step at first contact)."""
     from drake_prioctl.builder import make_tasks
+    from drake_prioctl.models import make_model_plant
     from drake_prioctl.scenarios import resolved
-    from drake_prioctl.scene import make_model_plant
 
     s = resolved(load_scenario("case1"))
     plant = make_model_plant(robot=s.robot, time_step=s.time_step, tool=s.tool)

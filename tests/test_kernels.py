@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drake_prioctl import hierarchy as reference
-from drake_prioctl import hierarchy_kernel, jit
+from drake_prioctl.controller import hierarchy as reference
+from drake_prioctl.fast import hierarchy_kernel, jit
 
 needs_jit = pytest.mark.skipif(not jit.enabled(), reason=f"JIT off: {jit.disabled_because()}")
 ROOT = Path(__file__).resolve().parent.parent
@@ -92,7 +92,7 @@ def test_kernel_matches_reference_on_the_lwr():
     frame Jacobians of its links, the kernel equals the reference to 1e-10."""
     from pydrake.multibody.tree import JacobianWrtVariable
 
-    from drake_prioctl.scene import make_model_plant
+    from drake_prioctl.models import make_model_plant
 
     plant = make_model_plant(robot="lwr4plus", time_step=0.0)
     ctx = plant.CreateDefaultContext()
@@ -304,8 +304,8 @@ def test_observer_kernel_matches_the_numpy_step(discretisation):
     arithmetic in the same order), over random dynamics, actuation and contact."""
     from types import SimpleNamespace
 
-    from drake_prioctl import observer_kernel
-    from drake_prioctl.systems.observer import MomentumObserver
+    from drake_prioctl.controller.observer import MomentumObserver
+    from drake_prioctl.fast import observer_kernel
 
     assert observer_kernel.available()
     rng = np.random.default_rng(3)
@@ -340,9 +340,9 @@ def test_task_hierarchy_port_runs_the_kernel_and_matches_the_reference(case, mon
     from pydrake.multibody.plant import MultibodyPlant
 
     from drake_prioctl.builder import make_tasks
+    from drake_prioctl.controller.task_systems import ArmDynamicsSystem, TaskHierarchy
     from drake_prioctl.models import PAPER_Q, add_robot
     from drake_prioctl.scenarios import load_scenario, resolved
-    from drake_prioctl.systems.controller import ArmDynamicsSystem, TaskHierarchy
 
     scenario = resolved(load_scenario(case))
     plant = MultibodyPlant(1e-3)

@@ -63,7 +63,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_import_graph_has_no_cycle():
     """No module of drake_prioctl imports, directly or through others, a module that imports
-    it back (the layering cli → run/builder → overrides → scenarios → systems → tasks/hierarchy)."""
+    it back."""
     graph = import_graph()
     assert "drake_prioctl.scenarios" in graph and graph["drake_prioctl.cli"]
     assert find_cycle(graph) is None, " → ".join(find_cycle(graph))
@@ -75,20 +75,70 @@ def test_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_layering():
-    """The math and the systems never import the layers above them."""
-    graph = import_graph()
-    above = {"drake_prioctl.cli", "drake_prioctl.run", "drake_prioctl.builder"}
+#: The data and descriptions both sides read: they import only each other.
+NEUTRAL = {
+    f"drake_prioctl.{name}"
+    for name in ("errors", "scenarios", "scenario_world", "schema_check", "models", "filters")
+}
+
+
+def _in(name: str, folder: str) -> bool:
+    return name == f"drake_prioctl.{folder}" or name.startswith(f"drake_prioctl.{folder}.")
+
+
+def folder_violations(graph: dict[str, set[str]]) -> list[str]:
+    """Every import that breaks the folder rules, as "module → module (rule)"."""
+    found = []
     for name, deps in graph.items():
-        if name.startswith("drake_prioctl.systems") or name in (
-            "drake_prioctl.hierarchy",
-            "drake_prioctl.tasks",
-        ):
-            assert not deps & (above | {"drake_prioctl.scenarios", "drake_prioctl.overrides"}), (
-                name,
-                deps,
-            )
-    assert graph["drake_prioctl.hierarchy"] <= {"drake_prioctl.errors"}
+        for dep in sorted(deps):
+            rule = None
+            if _in(name, "controller") and not (_in(dep, "controller") or _in(dep, "fast")):
+                if dep not in NEUTRAL:
+                    rule = "the controller imports only itself, the kernels and the data"
+            elif _in(name, "world") and not _in(dep, "world") and dep not in NEUTRAL:
+                rule = "the world imports only itself and the data"
+            elif _in(name, "fast") and not _in(dep, "fast"):
+                rule = "the kernels import nothing of the package"
+            elif name in NEUTRAL and dep not in NEUTRAL:
+                rule = "the data imports no system"
+            if rule:
+                found.append(f"{name} → {dep} ({rule})")
+    return found
+
+
+def test_folders_show_the_architecture():
+    """The controller never imports the world and the world never imports the controller; the
+    compiled kernels import nothing of the package; the scenario data and the robot models
+    import no system. The controller's math reference imports only the errors."""
+    graph = import_graph()
+    assert graph["drake_prioctl.controller.diagram"] and graph["drake_prioctl.world.station"]
+    assert folder_violations(graph) == []
+    assert graph["drake_prioctl.controller.hierarchy"] <= {"drake_prioctl.errors"}
+
+
+def test_folder_rules_can_fail():
+    """Each folder rule reports an import that breaks it."""
+    broken = {
+        "drake_prioctl.controller.diagram": {"drake_prioctl.world.station"},
+        "drake_prioctl.world.station": {"drake_prioctl.controller.observer"},
+        "drake_prioctl.fast.jit": {"drake_prioctl.errors"},
+        "drake_prioctl.scenarios": {"drake_prioctl.controller.observer"},
+        "drake_prioctl.controller.tasks": {"drake_prioctl.models"},
+    }
+    assert len(folder_violations(broken)) == 4
+
+
+MAX_LINES = 500
+
+
+def test_no_module_is_a_room_of_its_own():
+    """No module is over about 500 lines: one that grows past it is split by concern."""
+    long = {
+        str(p.relative_to(ROOT)): n
+        for p in PACKAGE.rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > MAX_LINES
+    }
+    assert long == {}
 
 
 def test_readme_layout_matches_the_tree():

@@ -11,16 +11,16 @@ import textwrap
 import numpy as np
 import pytest
 
-from drake_prioctl import controller_diagram
 from drake_prioctl import run as run_module
-from drake_prioctl.controller_diagram import PrioritizedController
+from drake_prioctl.controller import diagram as diagram_module
+from drake_prioctl.controller.diagram import PrioritizedController
+from drake_prioctl.controller.safety import LOOP_FAULT, TASKS, SafetySupervisor, supervise
+from drake_prioctl.controller.watchdog import LoopWatchdog, initial_memory, quiet, watch
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides
 from drake_prioctl.run import engagement_event, simulate
 from drake_prioctl.scenarios import load_scenario, resolved
 from drake_prioctl.sweep import assignments_of, judge
-from drake_prioctl.systems.safety import LOOP_FAULT, TASKS, SafetySupervisor, supervise
-from drake_prioctl.systems.watchdog import LoopWatchdog, initial_memory, quiet, watch
 from drake_prioctl.testing import make_scenario
 
 H = 1e-3
@@ -255,7 +255,7 @@ def test_watchdog_catches_the_stale_rate_box(monkeypatch):
     source = textwrap.dedent(inspect.getsource(PrioritizedController._add_limiter))
     stale = source.replace("if s.sensing.command_delay_ticks > 0:", "if False:")
     assert stale != source
-    namespace = dict(vars(controller_diagram))
+    namespace = dict(vars(diagram_module))
     exec(stale, namespace)
     monkeypatch.setattr(PrioritizedController, "_add_limiter", namespace["_add_limiter"])
     monkeypatch.setattr(run_module, "start_command_lines", lambda built, context: None)

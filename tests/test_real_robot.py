@@ -9,6 +9,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 
 from drake_prioctl.builder import build_scenario
+from drake_prioctl.controller.tare import ResidualTare
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, parse_assignment
 from drake_prioctl.run import simulate
@@ -20,10 +21,9 @@ from drake_prioctl.scenarios import (
     load_scenario,
     resolved,
 )
-from drake_prioctl.scene import PAYLOAD_BODY, add_scene
-from drake_prioctl.systems.friction import JointFriction, coulomb_stribeck
-from drake_prioctl.systems.sensing import JitteredDelay, JointSensing
-from drake_prioctl.systems.tare import ResidualTare
+from drake_prioctl.world.friction import JointFriction, coulomb_stribeck
+from drake_prioctl.world.scene import PAYLOAD_BODY, add_scene
+from drake_prioctl.world.sensing import JitteredDelay, JointSensing
 
 
 def _errors() -> RobotErrorsConfig:

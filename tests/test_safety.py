@@ -10,13 +10,8 @@ from pydrake.systems.analysis import Simulator
 
 from drake_prioctl.builder import build_scenario
 from drake_prioctl.cli import main
-from drake_prioctl.errors import ConfigError, SimulationDiverged
-from drake_prioctl.hierarchy import prioritize, singular_weights
-from drake_prioctl.overrides import apply_overrides, parse_assignment
-from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import load_scenario
-from drake_prioctl.systems.controller import saturated_command
-from drake_prioctl.systems.safety import (
+from drake_prioctl.controller.hierarchy import prioritize, singular_weights
+from drake_prioctl.controller.safety import (
     SafetySupervisor,
     SingularityMonitor,
     TorqueLimiter,
@@ -25,6 +20,11 @@ from drake_prioctl.systems.safety import (
     track_singular,
     within,
 )
+from drake_prioctl.controller.task_systems import saturated_command
+from drake_prioctl.errors import ConfigError, SimulationDiverged
+from drake_prioctl.overrides import apply_overrides, parse_assignment
+from drake_prioctl.run import simulate
+from drake_prioctl.scenarios import load_scenario
 
 EFFORT = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])
 
@@ -420,7 +420,7 @@ def test_supervise_approach_mode_hands_over_near_q_d_or_falls_back_on_a_push():
     """Mode APPROACH (a singular start) keeps the joint impedance toward q_d while the arm is
     far from it, hands back to the tasks once every joint is within the tolerance and the
     estimate is calm, and becomes the ordinary fallback (holding where the arm is) on a push."""
-    from drake_prioctl.systems.safety import _HOLD, _MODE, APPROACH, FALLBACK, TASKS, supervise
+    from drake_prioctl.controller.safety import _HOLD, _MODE, APPROACH, FALLBACK, TASKS, supervise
 
     n = 7
     q_d = np.linspace(0.1, 0.7, n)

@@ -11,10 +11,10 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_prioctl.builder import make_tasks
+from drake_prioctl.controller.task_systems import ArmDynamicsSystem, TaskHierarchy
+from drake_prioctl.controller.tasks import StackKinematics
+from drake_prioctl.models import make_model_plant
 from drake_prioctl.scenarios import load_scenario, resolved
-from drake_prioctl.scene import make_model_plant
-from drake_prioctl.systems.controller import ArmDynamicsSystem, TaskHierarchy
-from drake_prioctl.tasks import StackKinematics
 
 
 def _setup(case: str):

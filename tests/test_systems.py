@@ -7,17 +7,17 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_prioctl.builder import build_scenario, make_tasks
-from drake_prioctl.models import PAPER_Q, add_robot
-from drake_prioctl.scenarios import load_scenario, resolved
-from drake_prioctl.systems.controller import (
+from drake_prioctl.controller.observer import MomentumObserver
+from drake_prioctl.controller.task_systems import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
     NullSpaceImpedance,
     TaskHierarchy,
     TaskLevelController,
 )
-from drake_prioctl.systems.observer import MomentumObserver
-from drake_prioctl.systems.pushes import Push, PushSource
+from drake_prioctl.models import PAPER_Q, add_robot
+from drake_prioctl.scenarios import load_scenario, resolved
+from drake_prioctl.world.pushes import Push, PushSource
 
 
 def _ports(system):
@@ -267,7 +267,7 @@ def test_diagram_holds_separate_systems():
 def test_builder_in_user_diagram():
     """add_controller wires a controller into a user's own DiagramBuilder and plant."""
     from drake_prioctl.builder import add_controller
-    from drake_prioctl.scene import add_scene
+    from drake_prioctl.world.scene import add_scene
 
     builder = DiagramBuilder()
     plant, _, _ = add_scene(builder, robot="lwr4plus")

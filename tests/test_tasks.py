@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
 
+from drake_prioctl.controller.tasks import OrientationTask, PositionTask, quaternion_error
 from drake_prioctl.models import PAPER_Q, add_robot
-from drake_prioctl.tasks import OrientationTask, PositionTask, quaternion_error
 
 
 @pytest.fixture(scope="module", params=["lwr4plus", "iiwa14"])

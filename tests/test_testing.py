@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.scenarios import PushConfig, resolved
+from drake_prioctl.scenario_world import PushConfig
+from drake_prioctl.scenarios import resolved
 from drake_prioctl.testing import (
     add_pushes,
     assert_null_space_yields,
@@ -179,7 +180,7 @@ def _plain_iiwa_diagram(pushes=()):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import Demultiplexer
 
-    from drake_prioctl.controller_diagram import PrioritizedController
+    from drake_prioctl.controller.diagram import PrioritizedController
     from drake_prioctl.models import add_robot
 
     s = resolved(make_scenario("case3", robot="iiwa14"))

@@ -8,7 +8,8 @@ from drake_prioctl.builder import build_scenario
 from drake_prioctl.cli import main
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.run import simulate
-from drake_prioctl.scenarios import LevelConfig, PushConfig, TaskConfig, load_scenario
+from drake_prioctl.scenario_world import PushConfig
+from drake_prioctl.scenarios import LevelConfig, TaskConfig, load_scenario
 
 
 @pytest.fixture

@@ -4,12 +4,12 @@ directions", as a metric), and singular_reach at 1.0 of the reach against it."""
 import numpy as np
 import pytest
 
+from drake_prioctl.analysis.conditioning import healthy_projector, well_conditioned_errors
 from drake_prioctl.builder import make_tasks
-from drake_prioctl.conditioning import healthy_projector, well_conditioned_errors
+from drake_prioctl.models import make_model_plant
 from drake_prioctl.overrides import apply_overrides, parse_assignment
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario, resolved
-from drake_prioctl.scene import make_model_plant
 
 FULL_REACH = "levels[0].tasks[0].target=[-0.86002,0.0,0.4279]"
 
@@ -88,8 +88,8 @@ def test_lost_rank_command_is_weighted_by_w_to_the_fourth_and_identity_when_heal
     """lost_rank_command: a healthy level's command is unchanged (B = J̄ M⁻¹ J̄ᵀ Λ̄ = I), and a
     level that all but loses a row to the level above has its command scaled by w⁴ along each
     eigenvector of J̄ M⁻¹ J̄ᵀ, w the singularity handling's weight of that direction."""
-    from drake_prioctl.hierarchy import prioritize, singular_weights
-    from drake_prioctl.systems.controller import lost_rank_command
+    from drake_prioctl.controller.hierarchy import prioritize, singular_weights
+    from drake_prioctl.controller.task_systems import lost_rank_command
 
     rng = np.random.default_rng(11)
     B = rng.standard_normal((7, 7))

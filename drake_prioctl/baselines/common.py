@@ -7,8 +7,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.baselines.laws import posture_torque
+from drake_prioctl.controller.tasks import TaskKinematics
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.tasks import TaskKinematics
 
 
 @dataclasses.dataclass(frozen=True)

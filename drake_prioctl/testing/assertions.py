@@ -8,7 +8,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.scenarios import PushConfig
+from drake_prioctl.scenario_world import PushConfig
 from drake_prioctl.testing.simulation import Result
 
 

@@ -11,7 +11,8 @@ import numpy as np
 
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides, for_robot, parse_assignment
-from drake_prioctl.scenarios import PushConfig, Scenario, load_scenario, resolved
+from drake_prioctl.scenario_world import PushConfig
+from drake_prioctl.scenarios import Scenario, load_scenario, resolved
 
 
 @dataclasses.dataclass
@@ -118,7 +119,7 @@ def _velocity_limits(s: Scenario) -> np.ndarray:
     """The joint velocity limits the run is held to: `limits.velocity`, or the model's."""
     from pydrake.multibody.plant import MultibodyPlant
 
-    from drake_prioctl.controller_setup import velocity_limits
+    from drake_prioctl.controller.setup import velocity_limits
     from drake_prioctl.models import add_robot
 
     plant = MultibodyPlant(s.time_step)
@@ -264,14 +265,14 @@ def add_pushes(builder, plant, pushes: Sequence[PushConfig | dict]):
     PushSource named "pushes" drives the plant's applied spatial forces, and `simulate` of the
     built Diagram finds it and measures the run "during the pushes" as a scenario's. Returns
     the PushSource."""
-    from drake_prioctl.station import add_push_source
+    from drake_prioctl.world.station import add_push_source
 
     return add_push_source(builder, plant, [_push(p, k) for k, p in enumerate(pushes)])
 
 
 def _diagram_pushes(diagram) -> list:
     """The Push schedules of the PushSources directly inside `diagram` (`add_pushes`)."""
-    from drake_prioctl.systems.pushes import PushSource
+    from drake_prioctl.world.pushes import PushSource
 
     return [
         p
@@ -292,7 +293,7 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
     from pydrake.systems.framework import EventStatus
 
     from drake_prioctl import run
-    from drake_prioctl.controller_diagram import PrioritizedController
+    from drake_prioctl.controller.diagram import PrioritizedController
 
     if not isinstance(plant, MultibodyPlant):
         raise ConfigError("plant", type(plant).__name__, "the MultibodyPlant inside the Diagram")

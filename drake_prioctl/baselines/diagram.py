@@ -9,7 +9,7 @@ from drake_prioctl.baselines.impedance import CartesianImpedanceController
 from drake_prioctl.baselines.joint_pd_id import JointPdInverseDynamics
 from drake_prioctl.baselines.monitor import TaskErrorMonitor
 from drake_prioctl.baselines.operational_space import OperationalSpaceController
-from drake_prioctl.controller_setup import model_and_tasks, state_input
+from drake_prioctl.controller.setup import model_and_tasks, state_input
 from drake_prioctl.scenarios import Scenario
 
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_prioctl.hierarchy import prioritize, task_scales
+from drake_prioctl.controller.hierarchy import prioritize, task_scales
 
 
 def healthy_projector(Linv: np.ndarray, raw: np.ndarray, threshold: float) -> np.ndarray:

@@ -2,8 +2,8 @@
 
 `PrioritizedController` is built from the controller part of a resolved scenario and the
 controller's model plant; it reads the robot through the ports a robot provides and computes
-only with its model. `BaselineController` (baseline_diagram.py) gives the comparison
-controllers the same ports; controller_setup.py holds what both are built from.
+only with its model. `BaselineController` (baselines/diagram.py) gives the comparison
+controllers the same ports; setup.py holds what both are built from.
 """
 
 import numpy as np
@@ -11,7 +11,10 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Adder
 
-from drake_prioctl.controller_setup import (
+from drake_prioctl.controller.joint_limits import JointLimitGuard
+from drake_prioctl.controller.observer import MomentumObserver
+from drake_prioctl.controller.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
+from drake_prioctl.controller.setup import (
     effort_limits,
     has_force,
     model_and_tasks,
@@ -21,22 +24,19 @@ from drake_prioctl.controller_setup import (
     task_bounds,
     velocity_limits,
 )
-from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.scenarios import Scenario
-from drake_prioctl.scene import SENSOR_JOINT
-from drake_prioctl.systems.controller import (
+from drake_prioctl.controller.tare import ResidualTare
+from drake_prioctl.controller.task_systems import (
     ArmDynamicsSystem,
     GravityCoriolisCompensation,
     NullSpaceImpedance,
     TaskHierarchy,
     TaskLevelController,
 )
-from drake_prioctl.systems.joint_limits import JointLimitGuard
-from drake_prioctl.systems.observer import MomentumObserver
-from drake_prioctl.systems.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
-from drake_prioctl.systems.sensing import low_pass_filter
-from drake_prioctl.systems.tare import ResidualTare
-from drake_prioctl.systems.watchdog import LoopWatchdog
+from drake_prioctl.controller.watchdog import LoopWatchdog
+from drake_prioctl.errors import ConfigError, HierarchyError
+from drake_prioctl.filters import low_pass_filter
+from drake_prioctl.models import SENSOR_JOINT
+from drake_prioctl.scenarios import Scenario
 
 
 class PrioritizedController(Diagram):

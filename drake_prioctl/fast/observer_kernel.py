@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_prioctl import jit
+from drake_prioctl.fast import jit
 
 __all__ = ["available", "step"]
 

@@ -23,12 +23,18 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
-from drake_prioctl import hierarchy_kernel
+from drake_prioctl.controller.hierarchy import (
+    Hierarchy,
+    prioritize,
+    protect_levels,
+    record,
+    uncovered,
+)
+from drake_prioctl.controller.joint_limits import in_margins, limit_torque_of
+from drake_prioctl.controller.safety import headroom, within
+from drake_prioctl.controller.tasks import StackKinematics, TaskKinematics
 from drake_prioctl.errors import ConfigError, HierarchyError
-from drake_prioctl.hierarchy import Hierarchy, prioritize, protect_levels, record, uncovered
-from drake_prioctl.systems.joint_limits import in_margins, limit_torque_of
-from drake_prioctl.systems.safety import headroom, within
-from drake_prioctl.tasks import StackKinematics, TaskKinematics
+from drake_prioctl.fast import hierarchy_kernel
 
 
 @dataclasses.dataclass(frozen=True)

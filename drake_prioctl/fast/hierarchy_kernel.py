@@ -30,9 +30,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drake_prioctl import hierarchy as reference
-from drake_prioctl import jit
-from drake_prioctl.hierarchy import Hierarchy, Level, record
+from drake_prioctl.controller import hierarchy as reference
+from drake_prioctl.controller.hierarchy import Hierarchy, Level, record
+from drake_prioctl.fast import jit
 
 __all__ = ["FixedStack", "prioritize", "warm_up"]
 

@@ -62,7 +62,7 @@ def format_table(scenario: str, rows: list[dict], reference: str) -> str:
 def plot_controllers(runs: dict[str, tuple[dict, dict]], path) -> None:
     """compare_controllers.png: per task, the error norm of every controller (log scale), with
     the legends outside the data like every figure of figures.py."""
-    from drake_prioctl import figures
+    from drake_prioctl.analysis import figures
 
     first, first_log = next(iter(runs.values()))
     columns = figures._task_columns(first)

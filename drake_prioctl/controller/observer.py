@@ -4,10 +4,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
-from drake_prioctl import observer_kernel
 from drake_prioctl.errors import ConfigError
-
-DISCRETISATIONS = ("trapezoidal", "momentum_balance")
+from drake_prioctl.fast import observer_kernel
+from drake_prioctl.scenarios import DISCRETISATIONS
 
 
 class MomentumObserver(LeafSystem):

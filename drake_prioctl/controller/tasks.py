@@ -16,8 +16,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import Context
 
+from drake_prioctl.controller.hierarchy import record, singular_weights
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.hierarchy import record, singular_weights
 
 _AXES = "xyz"
 

@@ -30,8 +30,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from drake_prioctl import safety_kernel
 from drake_prioctl.errors import ConfigError
+from drake_prioctl.fast import safety_kernel
 
 
 def activation(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: float):

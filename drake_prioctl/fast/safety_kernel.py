@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_prioctl import jit
+from drake_prioctl.fast import jit
 
 __all__ = ["available", "demand_within_box", "in_margins", "monitor_quiet", "supervisor_quiet"]
 

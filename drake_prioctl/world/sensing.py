@@ -13,9 +13,9 @@ the same seed repeats bit for bit and the systems hold no hidden state.
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
-from pydrake.systems.primitives import LinearSystem
 
 from drake_prioctl.errors import ConfigError
+from drake_prioctl.filters import filter_pole
 
 
 def tick_of(context: Context, h: float) -> int:
@@ -124,25 +124,6 @@ class JointSensing(LeafSystem):
         measured = context.get_discrete_state(self._measured).get_value()
         x = self._state_input.Eval(context)
         discrete_state.set_value(self._measured, self.step(measured, x, tick))
-
-
-def filter_pole(cutoff_hz: float, time_step: float) -> float:
-    """a = exp(−2π f h), the pole of the discrete first-order low-pass y(k) = a y(k−1) +
-    (1 − a) u(k) at cutoff f [Hz] and period h [s]; 0 (no filtering) when f is 0."""
-    return float(np.exp(-2.0 * np.pi * cutoff_hz * time_step)) if cutoff_hz > 0 else 0.0
-
-
-def low_pass_filter(*, size: int, cutoff_hz: float, time_step: float, field: str) -> LinearSystem:
-    """A discrete first-order low-pass filter y(k) = a y(k−1) + (1 − a) u(k), a = exp(−2π f h).
-
-    A C++ `LinearSystem` with direct feedthrough: its output at a tick already holds that tick's
-    sample (no added delay); its state is the previous output. `field` names the setting.
-    """
-    if not (np.isfinite(cutoff_hz) and cutoff_hz > 0):
-        raise ConfigError(field, cutoff_hz, "a positive cutoff [Hz]")
-    a = filter_pole(cutoff_hz, time_step)
-    eye = np.eye(size)
-    return LinearSystem(a * eye, (1.0 - a) * eye, a * eye, (1.0 - a) * eye, time_step)
 
 
 class JitteredDelay(LeafSystem):

@@ -31,8 +31,8 @@ def map_axes(sweep) -> list[str]:
 def write_maps(sweep, rows: list[dict], out: Path) -> list[Path]:
     """map_<task>.png: log10 of the peak error over two grid axes (the worst over any other
     axis), one panel per controller; failed points are left blank."""
-    from drake_prioctl.comparison import DISPLAY_UNITS
-    from drake_prioctl.figures import plt
+    from drake_prioctl.analysis.comparison import DISPLAY_UNITS
+    from drake_prioctl.analysis.figures import plt
 
     axes = map_axes(sweep)
     if not axes:
@@ -107,7 +107,7 @@ def outcome_counts(rows: list[dict]) -> dict[str, int]:
 def write_outcome_map(sweep, rows: list[dict], out: Path) -> Path:
     """map_outcome.png: each point's outcome over two grid axes (the worst over any other
     axis), one panel per controller, with its peak error after `hold.after` in mm."""
-    from drake_prioctl.figures import plt
+    from drake_prioctl.analysis.figures import plt
 
     axes = map_axes(sweep) or [sweep.paths[0]]
     if len(axes) == 1:

@@ -16,13 +16,14 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from drake_prioctl.robot_errors import friction_arrays
+from drake_prioctl.models import SENSOR_JOINT, TOOL_TIP_FRAME
+from drake_prioctl.scenario_world import friction_arrays
 from drake_prioctl.scenarios import Scenario
-from drake_prioctl.scene import SENSOR_JOINT, TOOL_TIP_FRAME, add_scene
-from drake_prioctl.systems.friction import JointFriction
-from drake_prioctl.systems.pushes import Push, PushSource
-from drake_prioctl.systems.sensing import JitteredDelay, JointSensing
-from drake_prioctl.systems.sensor import ForceTorqueSensor
+from drake_prioctl.world.friction import JointFriction
+from drake_prioctl.world.ft_sensor import ForceTorqueSensor
+from drake_prioctl.world.pushes import Push, PushSource
+from drake_prioctl.world.scene import add_scene
+from drake_prioctl.world.sensing import JitteredDelay, JointSensing
 
 
 def state_split(*, num_positions: int, num_velocities: int) -> Selector:

@@ -15,8 +15,8 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
-from drake_prioctl import safety_kernel
 from drake_prioctl.errors import ConfigError
+from drake_prioctl.fast import safety_kernel
 
 
 def _max_scale(base: np.ndarray, term: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:

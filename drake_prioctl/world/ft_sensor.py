@@ -7,7 +7,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.systems.sensing import filter_pole
+from drake_prioctl.filters import filter_pole
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,26 +1,124 @@
-"""The simulated robot's departures from the nominal model: what the controller does not know.
+"""The world part of a scenario, as data: the sensing chain, the F/T sensor, the environment boxes,
+the pushes and the simulated robot's departures from its model (`robot_errors`).
 
-The controller's model is always the nominal SDF (`drake_prioctl.scene.make_model_plant`). The
-simulated robot is the same SDF with `RobotErrorsConfig` applied before the plant is finalized:
-
-- per link, its mass, centre of mass and rotational inertia (written into the SDF text before
-  parsing: Drake has no default-parameter setter for a parsed body's inertia);
-- a payload welded at the flange (on the robot side of the force/torque sensor, which therefore
-  does not see it);
-- joint viscous friction, as the joints' damping (Drake treats it implicitly in the discrete step,
-  so it is stable at any value), and Coulomb friction with a Stribeck peak, applied by the
-  `JointFriction` system of `drake_prioctl.systems.friction`;
-- the reflected rotor inertia, scaled per joint.
+Only data and its validation: the systems that simulate these live in `drake_prioctl.world`.
 
 No ``from __future__ import annotations`` here: yaml_load_typed reads the field types unresolved.
 """
 
 import dataclasses
-import re
 
 import numpy as np
 
 from drake_prioctl.errors import ConfigError
+
+
+@dataclasses.dataclass
+class SensorConfig:
+    """The tool's force/torque sensor.
+
+    Keep each force task's contact_threshold above the noise (about 4 noise_std): the force
+    integral runs only in contact, and noise above the threshold would start it during the
+    approach.
+
+    Args:
+        noise_std: force noise [N] (off by default).
+        cutoff_hz: first-order low-pass cutoff [Hz]; 0 for no filter (default).
+        seed: noise seed.
+        bias: a constant force offset in the sensor frame [N] (an untared sensor).
+    """
+
+    noise_std: float = 0.0
+    cutoff_hz: float = 0.0
+    seed: int = 0
+    bias: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+VELOCITY_SOURCES = ("true", "differentiated")
+
+
+@dataclasses.dataclass
+class SensingConfig:
+    """What the controller reads of the robot, and how its command reaches the motors.
+
+    The defaults are the ideal robot (true state, no delay). On the LWR over FRI the controller
+    gets encoder positions and its torque command is applied about one 1 ms cycle later.
+
+    Args:
+        encoder_resolution: one encoder count [rad]; 0 for exact positions.
+        encoder_noise_std: noise on the positions before quantization [rad].
+        velocity: "true" (the simulator's q̇) or "differentiated" (a discrete derivative of the
+            measured positions, low-pass filtered at velocity_cutoff_hz).
+        velocity_cutoff_hz: the velocity filter's cutoff [Hz]; 0 for none.
+        command_delay_ticks: k, the ticks between the controller's command and the motors.
+        command_jitter_ticks: J, an extra random delay of 0…J ticks per tick (needs k ≥ 1).
+        seed: the seed of the encoder noise and of the jitter.
+    """
+
+    encoder_resolution: float = 0.0
+    encoder_noise_std: float = 0.0
+    velocity: str = "true"
+    velocity_cutoff_hz: float = 0.0
+    command_delay_ticks: int = 0
+    command_jitter_ticks: int = 0
+    seed: int = 0
+
+
+@dataclasses.dataclass
+class BoxConfig:
+    """A box welded to the world: a table, a wall, a panel.
+
+    Args:
+        name: body name.
+        size: edge lengths [m].
+        position: centre in world [m].
+        rpy: orientation in world, roll-pitch-yaw [rad].
+        hydroelastic: "rigid" or "compliant".
+        hydroelastic_modulus: E [Pa] of a compliant box (soft foam ~ 1e5–1e6).
+        resolution_hint: mesh resolution of the hydroelastic representation [m].
+        friction: Coulomb friction coefficient (static = dynamic).
+        relaxation_time: SAP dissipation time scale [s].
+    """
+
+    name: str = "table"
+    size: list[float] = dataclasses.field(default_factory=lambda: [1.2, 1.2, 0.05])
+    position: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, -0.025])
+    rpy: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    hydroelastic: str = "rigid"
+    hydroelastic_modulus: float = 5e5
+    resolution_hint: float = 0.05
+    friction: float = 0.5
+    relaxation_time: float = 0.01
+
+
+def validate_box(box: BoxConfig, field: str) -> None:
+    """Raise a ConfigError naming `field` if `box` is not a valid box."""
+    for key, k in (("size", 3), ("position", 3), ("rpy", 3)):
+        value = np.asarray(getattr(box, key), dtype=float)
+        if value.shape != (k,) or not np.all(np.isfinite(value)):
+            raise ConfigError(f"{field}.{key}", getattr(box, key), f"{k} finite numbers")
+    if np.any(np.asarray(box.size) <= 0):
+        raise ConfigError(f"{field}.size", box.size, "positive edge lengths [m]")
+    if box.hydroelastic not in ("rigid", "compliant"):
+        raise ConfigError(f"{field}.hydroelastic", box.hydroelastic, '"rigid" or "compliant"')
+    for key in ("hydroelastic_modulus", "resolution_hint", "relaxation_time"):
+        value = getattr(box, key)
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"{field}.{key}", value, "a positive number")
+    if not (np.isfinite(box.friction) and box.friction >= 0):
+        raise ConfigError(f"{field}.friction", box.friction, "a number >= 0")
+
+
+@dataclasses.dataclass
+class PushConfig:
+    """A human push on the robot body (see systems.pushes.Push)."""
+
+    body: str = ""
+    point: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    force: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    start: float = 0.0
+    end: float = 0.0
+    ramp: float = 0.2
 
 
 @dataclasses.dataclass
@@ -113,6 +211,16 @@ def per_joint(field: str, value, n: int, default: float, minimum: float = 0.0) -
     return arr
 
 
+def friction_arrays(friction, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(viscous, coulomb, static) per joint, (n,) each, of a FrictionConfig; the static
+    (breakaway) friction defaults to the Coulomb one. Raises a ConfigError naming the field."""
+    f = friction
+    viscous = per_joint("robot_errors.friction.viscous", f.viscous, n, 0.0)
+    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
+    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
+    return viscous, coulomb, static
+
+
 def _positive(field: str, value) -> float:
     if not (np.isfinite(value) and value > 0):
         raise ConfigError(field, value, "a positive number")
@@ -150,73 +258,6 @@ def validate_robot_errors(errors: RobotErrorsConfig, links: tuple[str, ...], n: 
     per_joint("robot_errors.rotor_inertia_scale", errors.rotor_inertia_scale, n, 1.0, 1e-9)
 
 
-def friction_arrays(friction, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(viscous, coulomb, static) per joint, (n,) each, of a FrictionConfig; the static
-    (breakaway) friction defaults to the Coulomb one. Raises a ConfigError naming the field."""
-    f = friction
-    viscous = per_joint("robot_errors.friction.viscous", f.viscous, n, 0.0)
-    coulomb = per_joint("robot_errors.friction.coulomb", f.coulomb, n, 0.0)
-    static = per_joint("robot_errors.friction.static", f.static or list(coulomb), n, 0.0)
-    return viscous, coulomb, static
-
-
 def has_robot_errors(errors: RobotErrorsConfig | None) -> bool:
     """Whether `errors` changes anything (the nominal robot is then parsed as it is)."""
     return errors is not None and errors != RobotErrorsConfig()
-
-
-_NUMBER = r"[-+0-9.eE]+"
-_INERTIAL = re.compile(r"<inertial>.*?</inertial>", re.S)
-
-
-def _link_block(text: str, link: str) -> re.Match:
-    match = re.search(rf'<link name="{re.escape(link)}">.*?</link>', text, re.S)
-    if match is None or _INERTIAL.search(match.group(0)) is None:
-        raise ConfigError("robot_errors.links", link, "a link with an <inertial> in the SDF")
-    return match
-
-
-def _edit_inertial(inertial: str, e: LinkErrorConfig, field: str) -> str:
-    """One SDF <inertial> block with the link error applied."""
-    mass = float(re.search(rf"<mass>({_NUMBER})</mass>", inertial).group(1))
-    new_mass = mass * e.mass_scale + e.mass_offset
-    if new_mass <= 0:
-        raise ConfigError(
-            f"{field}.mass_offset", e.mass_offset, f"a true mass > 0 (got {new_mass})"
-        )
-    out = re.sub(rf"<mass>{_NUMBER}</mass>", f"<mass>{new_mass!r}</mass>", inertial)
-    pose = re.search(rf"<pose>((?:\s*{_NUMBER}){{6}})\s*</pose>", out)
-    values = [float(x) for x in pose.group(1).split()]
-    values[:3] = [float(v) for v in np.asarray(values[:3]) + np.asarray(e.com_offset, dtype=float)]
-    out = out.replace(pose.group(0), "<pose>" + " ".join(repr(v) for v in values) + "</pose>")
-    # The SDF inertia is about the centre of mass; mass and shape scale it independently.
-    for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
-        out = re.sub(
-            rf"<{key}>({_NUMBER})</{key}>",
-            lambda m, k=key: f"<{k}>{float(m.group(1)) * e.inertia_scale!r}</{k}>",
-            out,
-        )
-    return out
-
-
-def perturbed_sdf(text: str, links: list[LinkErrorConfig]) -> str:
-    """The SDF text `text` with the inertial errors of `links` written in."""
-    for i, e in enumerate(links):
-        block = _link_block(text, e.link)
-        body = block.group(0)
-        inertial = _INERTIAL.search(body).group(0)
-        new_body = body.replace(inertial, _edit_inertial(inertial, e, f"robot_errors.links[{i}]"))
-        text = text[: block.start()] + new_body + text[block.end() :]
-    return text
-
-
-__all__ = [
-    "JointFrictionConfig",
-    "LinkErrorConfig",
-    "PayloadConfig",
-    "RobotErrorsConfig",
-    "has_robot_errors",
-    "per_joint",
-    "perturbed_sdf",
-    "validate_robot_errors",
-]

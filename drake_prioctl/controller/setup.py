@@ -7,11 +7,10 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Selector, SelectorParams
 
+from drake_prioctl.controller.tasks import ForceTask, OrientationTask, PositionTask
 from drake_prioctl.errors import ConfigError
-from drake_prioctl.models import get_robot
+from drake_prioctl.models import get_robot, make_model_plant
 from drake_prioctl.scenarios import Scenario, finite_array
-from drake_prioctl.scene import make_model_plant
-from drake_prioctl.tasks import ForceTask, OrientationTask, PositionTask
 
 
 def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
