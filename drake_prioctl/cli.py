@@ -14,6 +14,7 @@ from pathlib import Path
 
 from drake_prioctl import __version__
 from drake_prioctl.analysis.comparison import DISPLAY_UNITS
+from drake_prioctl.analysis.summary import summary
 from drake_prioctl.errors import (
     ConfigError,
     PrioctlError,
@@ -26,95 +27,6 @@ _CHECKOUT = Path(__file__).resolve().parent.parent
 DIAGRAM_DIR = (
     _CHECKOUT / "diagrams" if (_CHECKOUT / "pyproject.toml").is_file() else Path("diagrams")
 )
-
-
-def _summary(metrics: dict) -> str:
-    controller = metrics.get("controller", "prioritized")
-    how = f"observer compensation {'on' if metrics['observer'] else 'off'}"
-    lines = [
-        f"{metrics['scenario']}: "
-        + (how if controller == "prioritized" else f"controller {controller}")
-        + ", "
-        f"{metrics['duration_s']:.2f} s simulated in {metrics['wall_s']:.1f} s "
-        f"(real-time factor {metrics['real_time_factor']:.2f}, "
-        f"controller tick {metrics['controller_tick_us_median']:.0f} us median)",
-        f"  {'task':<14}{'level':>6}{'peak':>12}{'peak in pushes':>16}{'rms':>12}",
-    ]
-    for t in metrics["tasks"]:
-        scale, unit = DISPLAY_UNITS[t["units"]]
-        lines.append(
-            f"  {t['name']:<14}{t['level']:>6}{t['peak_error'] * scale:>9.3f} {unit:<3}"
-            f"{t['peak_error_during_pushes'] * scale:>12.3f} {unit:<3}"
-            f"{t['rms_error'] * scale:>8.3f} {unit}"
-        )
-    for t in metrics["tasks"]:
-        if t["kind"] == "force":
-            first, settle = t["time_to_first_contact_s"], t["force_settling_time_s"]
-            lines.append(
-                f"  {t['name']}: first contact at "
-                + (f"{first:.2f} s" if first is not None else "never")
-                + ", settled to 0.1 N "
-                + (f"{settle:.2f} s after" if settle is not None else "not before the pushes")
-            )
-        if t["kind"] == "orientation":
-            lines.append(f"  {t['name']}: min eta {t['min_eta']:.5f}")
-    o, ns, a = metrics["observer_estimate"], metrics["nullspace"], metrics["priority_audit"]
-    if o is not None:
-        lines.append(
-            f"  observer estimate error: peak {o['peak_error']:.3f} Nm, rms {o['rms_error']:.3f} "
-            f"Nm (peak push torque {o['peak_true']:.2f} Nm)"
-        )
-    line = (
-        f"  null space: peak deflection {ns['peak_joint_deflection']:.4f} rad, "
-        f"final error {ns['final_joint_error']:.4f} rad from q_d"
-    )
-    if ns.get("per_push"):
-        line += (
-            f"; yields up to {ns['peak_push_yield']:.4f} rad in the pushes and is up to "
-            f"{ns['largest_yield_after']:.4f} rad from its pre-push pose after them"
-        )
-    lines.append(line)
-    if a is not None:
-        lines.append(
-            f"  priority audit: eq 13 residual {a['eq13_max_residual']:.1e}, "
-            f"eq 14 residual {a['eq14_max_residual']:.1e}"
-        )
-    if metrics.get("limits"):
-        lim, sing, safe = metrics["limits"], metrics["singularity"], metrics["safety"]
-        kinds = [e["kind"] for e in safe["events"]]
-        fallbacks = f"{kinds.count('engage')} fallbacks"
-        if "singular_start" in kinds:  # the approach mode of a singular start is one too
-            fallbacks += " and the approach from a singular start"
-        lines.append(
-            f"  safety: torque demand peak {lim['peak_demand_ratio']:.2f} and applied "
-            f"{lim['peak_applied_ratio']:.2f} of the limits, {lim['saturated_fraction']:.1%} "
-            f"of ticks limited; {len(sing['events'])} singular-level events; "
-            f"{fallbacks} ({safe['fallback_s']:.2f} s in joint impedance)"
-        )
-        for w in sing.get("well_conditioned_error", []):
-            scale = 1e3 if w["units"] == "m" else 1.0
-            units = "mm" if w["units"] == "m" else w["units"]
-            after = w["peak_after_approach"]
-            pushed = w["approach_end_s"] < metrics["duration_s"]  # no pushes: the run's end
-            parts = []
-            if pushed and after is not None:
-                parts.append(f"peak {after * scale:.3f} {units} from {w['approach_end_s']:g} s")
-            if pushed:
-                parts.append(f"{w['peak_during_pushes'] * scale:.3f} {units} in pushes")
-            final = f"final {w['final'] * scale:.3g} {units}"
-            held, dims = w.get("well_conditioned_directions_final"), w.get("level_directions")
-            if held is not None and held < dims:  # a whole singular level's error is empty
-                final += f" ({held} of its {dims} directions well-conditioned at the end)"
-            parts.append(final)
-            if w.get("settled_s") is not None:
-                parts.append(
-                    f"within {w['tolerance'] * scale:g} {units} from {w['settled_s']:.2f} s"
-                )
-            lines.append(
-                f"  {w['task']} (level {w['level']}) along its well-conditioned directions: "
-                + ", ".join(parts)
-            )
-    return "\n".join(lines)
 
 
 class Progress:
@@ -219,7 +131,7 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else base / sub
     prepare_output(out)
     metrics, _ = _run_one(scenario, out, False if args.no_observer else None, args)
-    print(_summary(metrics))
+    print(summary(metrics))
     print(
         f"wrote {out}/: metrics.json, scenario.yaml, log.npz, tasks.png, torques.png, joints.png"
         + (", force.png" if any(t["kind"] == "force" for t in metrics["tasks"]) else "")
@@ -252,7 +164,7 @@ def compare_controllers(scenario, names: list[str], out: Path, args) -> int:
     runs = {}
     for name in names:
         runs[name] = _run_one(scenario, out / name, None, args, controller=name)
-        print(_summary(runs[name][0]))
+        print(summary(runs[name][0]))
     reference = "prioritized" if "prioritized" in names else names[0]
     table = controller_table({n: m for n, (m, _) in runs.items()}, reference)
     plot_controllers(runs, out / "compare_controllers.png")
@@ -286,9 +198,9 @@ def cmd_compare(args) -> int:
     prepare_output(out / "observer")
     prepare_output(out / "no_observer")
     on, log_on = _run_one(scenario, str(out / "observer"), True, args)
-    print(_summary(on))
+    print(summary(on))
     off, log_off = _run_one(scenario, str(out / "no_observer"), False, args)
-    print(_summary(off))
+    print(summary(off))
     plot_tasks(on, log_on, out / "compare_tasks.png", other=(off, log_off))
     table = comparison_table(on, off)
     (out / "compare.json").write_text(json.dumps(table, indent=2) + "\n")

@@ -46,12 +46,12 @@ def test_leaving_q0_converges_to_the_paper_q_d_within_3_s():
 def test_the_summary_names_the_singular_start_and_no_pushes_that_were_not_there():
     """The CLI's summary of a pushless run from a singular start: the approach mode is named
     beside the fallbacks, and no "in pushes" figure is printed for a run without pushes."""
-    from drake_prioctl.cli import _summary
+    from drake_prioctl.analysis.summary import summary
 
     metrics, _ = simulate(
         load_scenario("leave_singular"), duration=1.2, figures=False, replay=False
     )
-    text = _summary(metrics)
+    text = summary(metrics)
     assert "0 fallbacks and the approach from a singular start" in text, text
     well = [line for line in text.splitlines() if "well-conditioned directions" in line]
     assert len(well) == 2 and not any("in pushes" in line for line in well), well

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 from drake_prioctl import run as run_module
+from drake_prioctl.analysis.metrics import engagement_event
 from drake_prioctl.controller import diagram as diagram_module
 from drake_prioctl.controller.diagram import PrioritizedController
 from drake_prioctl.controller.safety import LOOP_FAULT, TASKS, SafetySupervisor, supervise
 from drake_prioctl.controller.watchdog import LoopWatchdog, initial_memory, quiet, watch
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.overrides import apply_overrides
-from drake_prioctl.run import engagement_event, simulate
+from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario, resolved
 from drake_prioctl.sweep import assignments_of, judge
 from drake_prioctl.testing import make_scenario

@@ -130,7 +130,7 @@ def _velocity_limits(s: Scenario) -> np.ndarray:
 
 def _task_errors(metrics: dict, log: dict) -> tuple[dict, dict]:
     """Each task's error norm per tick, sliced from its level's logged error as
-    `run.compute_metrics` slices it, and its units."""
+    `analysis.metrics.compute_metrics` slices it, and its units."""
     errors, units, start = {}, {}, {}
     for task in metrics["tasks"]:
         level = task["level"]
@@ -293,6 +293,7 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
     from pydrake.systems.framework import EventStatus
 
     from drake_prioctl import run
+    from drake_prioctl.analysis import metrics as measure
     from drake_prioctl.controller.diagram import PrioritizedController
 
     if not isinstance(plant, MultibodyPlant):
@@ -342,7 +343,7 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
         for k, p in enumerate(levels):
             errors[k].append(np.copy(p.Eval(ctrl_ctx)))
         if snapshot is not None and ticks[0] % 10 == 0:  # as often as run.simulate audits
-            e13, e14 = run.priority_residuals(snapshot.Eval(ctrl_ctx).hierarchy)
+            e13, e14 = measure.priority_residuals(snapshot.Eval(ctrl_ctx).hierarchy)
             audit[:] = max(audit[0], e13), max(audit[1], e14)
         ticks[0] += 1
         if not np.all(np.isfinite(rows["tau"][-1])):
@@ -366,15 +367,17 @@ def _simulate_diagram(diagram, duration: float, plant, controller, q_initial, ou
         for task in level:
             e = log[f"error_level_{k + 1}"][:, start : start + task.dim]
             start += task.dim
-            tasks.append(run._task_metrics(task, k + 1, e, t, during, duration))
+            tasks.append(measure.task_metrics(task, k + 1, e, t, during, duration))
     events = port("singularity_events_estimated")
     built = types.SimpleNamespace(scenario=s, controller=controller, plant=plant)
     metrics = {"scenario": s.name, "robot": s.robot, "duration_s": float(t[-1]), "tasks": tasks}
     metrics["priority_audit"] = (
         {"eq13_max_residual": audit[0], "eq14_max_residual": audit[1]} if snapshot else None
     )
-    metrics["nullspace"] = run.nullspace_metrics(s, pushes, log)
-    metrics.update(run.safety_metrics(built, log, list(events.Eval(ctrl_ctx)) if events else None))
+    metrics["nullspace"] = measure.nullspace_metrics(s, pushes, log)
+    metrics.update(
+        measure.safety_metrics(built, log, list(events.Eval(ctrl_ctx)) if events else None)
+    )
     if out_dir is not None:
         out = run.prepare_output(out_dir)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
