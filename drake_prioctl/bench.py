@@ -44,7 +44,7 @@ from drake_prioctl.builder import (
     build_scenario,
 )
 from drake_prioctl.controller.diagram import PrioritizedController
-from drake_prioctl.controller.safety import SingularityMonitor
+from drake_prioctl.controller.singularity import SingularityMonitor
 from drake_prioctl.models import make_model_plant
 from drake_prioctl.run import simulate
 from drake_prioctl.scenario_world import SensingConfig

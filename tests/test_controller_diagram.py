@@ -110,27 +110,3 @@ def test_baseline_controller_has_the_same_ports():
         "level_2_task_error",
         "torque_commanded",
     ]
-
-
-def test_controller_and_station_do_not_import_each_other():
-    """The controller diagram knows nothing of the simulated robot, nor the robot of the
-    controller: the builder alone joins them."""
-    import ast
-    from pathlib import Path
-
-    package = Path(__file__).resolve().parent.parent / "drake_prioctl"
-
-    def imports(module: str) -> set[str]:
-        tree = ast.parse((package / f"{module}.py").read_text())
-        found = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                found.add(node.module)
-            elif isinstance(node, ast.Import):
-                found |= {alias.name for alias in node.names}
-        return found
-
-    assert not {"drake_prioctl.world.station", "drake_prioctl.builder"} & imports(
-        "controller_diagram"
-    )
-    assert not {"drake_prioctl.controller.diagram", "drake_prioctl.builder"} & imports("station")

@@ -11,19 +11,15 @@ import pytest
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import MultibodyPlant
 
+from drake_prioctl.controller.dynamics import ArmDynamics
 from drake_prioctl.controller.joint_limits import (
     JointLimitGuard,
     activation,
     in_margins,
     limit_torque_of,
 )
-from drake_prioctl.controller.safety import (
-    SafetySupervisor,
-    TorqueLimiter,
-    limit_torque,
-    supervise,
-)
-from drake_prioctl.controller.task_systems import ArmDynamics
+from drake_prioctl.controller.limiter import TorqueLimiter, limit_torque
+from drake_prioctl.controller.safety import SafetySupervisor, supervise
 from drake_prioctl.fast import safety_kernel
 from drake_prioctl.models import PAPER_Q, add_robot
 from drake_prioctl.world.pushes import Push, PushSource
@@ -145,7 +141,7 @@ def test_singularity_monitor_update_equals_track_singular():
 
     from pydrake.common.value import AbstractValue
 
-    from drake_prioctl.controller.safety import SingularityMonitor, track_singular
+    from drake_prioctl.controller.singularity import SingularityMonitor, track_singular
 
     dut = SingularityMonitor(num_levels=2, threshold=0.05, time_step=1e-3)
     ctx = dut.CreateDefaultContext()
@@ -220,7 +216,11 @@ def test_singularity_events_read_back_exactly_from_the_monitor_state():
 
     from pydrake.common.value import AbstractValue
 
-    from drake_prioctl.controller.safety import SingularityMonitor, closed_events, track_singular
+    from drake_prioctl.controller.singularity import (
+        SingularityMonitor,
+        closed_events,
+        track_singular,
+    )
 
     dut = SingularityMonitor(num_levels=2, threshold=0.05, time_step=1e-3)
     ctx = dut.CreateDefaultContext()

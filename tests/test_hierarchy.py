@@ -11,13 +11,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from drake_prioctl.controller.hierarchy import (
-    Hierarchy,
-    Level,
-    choose_columns,
-    null_space_basis,
-    prioritize,
-)
+from drake_prioctl.controller.bases import choose_columns, null_space_basis
+from drake_prioctl.controller.hierarchy import Hierarchy, Level, prioritize
 from drake_prioctl.errors import HierarchyError
 
 TOL = 1e-9

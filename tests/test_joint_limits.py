@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 
+from drake_prioctl.controller.dynamics import ArmDynamics
 from drake_prioctl.controller.joint_limits import JointLimitGuard, activation, limit_torque_of
 from drake_prioctl.controller.safety import SafetySupervisor, limit_reaction
-from drake_prioctl.controller.task_systems import ArmDynamics
 from drake_prioctl.run import simulate
 from drake_prioctl.scenarios import load_scenario
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from drake_prioctl.controller import hierarchy as reference
+from drake_prioctl.controller.stack import FixedStack
 from drake_prioctl.fast import hierarchy_kernel, jit
 
 needs_jit = pytest.mark.skipif(not jit.enabled(), reason=f"JIT off: {jit.disabled_because()}")
@@ -49,10 +50,28 @@ def random_stack(rng, n_levels, n=7):
     return Js, Jds
 
 
+def compiled(M, Js, *, M_dot=None, jacobian_dots=None, check=False, **kw):
+    """The call through the one dispatch point, `FixedStack`, made for this call's set-up;
+    with `check` (validation), the reference itself, as a FixedStack never validates per call."""
+    if check:
+        return reference.prioritize(M, Js, M_dot=M_dot, jacobian_dots=jacobian_dots, **kw)
+    dims = [J.shape[0] for J in Js]
+    stack = FixedStack(n=M.shape[0], dims=dims, with_dots=M_dot is not None, **kw)
+    return stack(M, Js, M_dot, jacobian_dots)
+
+
+def kernel_status(M, Md, Js, Jds, columns, blocks, with_dots, nullspace_dot, sigma_start=0.0):
+    """The compiled kernel's own status for one call."""
+    dims = tuple(J.shape[0] for J in Js)
+    shape = hierarchy_kernel.layout(7, dims, columns, blocks, with_dots, nullspace_dot)
+    params = hierarchy_kernel.params(sigma_start, 1e-10, 1e3)
+    return hierarchy_kernel.run(shape, M, Md, Js, Jds, with_dots, params)[0]
+
+
 def both(M, Js, **kw):
     """(compiled dispatch, numpy reference) of the same call, on the controller's path."""
     kw = dict(check=False, **kw)
-    return hierarchy_kernel.prioritize(M, Js, **kw), reference.prioritize(M, Js, **kw)
+    return compiled(M, Js, **kw), reference.prioritize(M, Js, **kw)
 
 
 @needs_jit
@@ -76,9 +95,9 @@ def test_kernel_matches_reference_on_random_stacks_of_1_to_6_levels():
             )
             if any(lv.singular_damping is not None for lv in want.levels):
                 continue  # the reference took the singular branch: dispatch tested below
-            status, _, _ = hierarchy_kernel._run(
+            status = kernel_status(
                 M, Md, Js, Jds, columns, handling.get("blocks"), with_dots, nullspace_dot,
-                hierarchy_kernel._params(handling.get("sigma_start", 0.0), 1e-10, 1e3),
+                handling.get("sigma_start", 0.0),
             )  # fmt: skip
             if status == hierarchy_kernel.OK:
                 checked += 1
@@ -141,36 +160,30 @@ def test_dispatch_returns_the_reference_where_the_kernel_does_not_apply():
         dict(columns=columns, check=True),
         dict(columns=None, check=False),
     ):
-        got = hierarchy_kernel.prioritize(M, Js, **dots, **kw)
+        got = compiled(M, Js, **dots, **kw)
         assert_same_hierarchy(got, reference.prioritize(M, Js, **dots, **kw), tol=0.0)
 
     # A level near a singularity: level 2 repeats level 1's direction up to 1e-4.
     J1 = rng.standard_normal((1, 7))
     near = [J1, J1 + 1e-4 * rng.standard_normal((1, 7))]
     kw = dict(columns=((0,), (0, 1)), sigma_start=0.05, sigma_end=0.01, check=False)
-    status, _, _ = hierarchy_kernel._run(
-        M, Md, near, Jds[:1] * 2, kw["columns"], None, True, True,
-        hierarchy_kernel._params(0.05, 1e-10, 1e3),
-    )  # fmt: skip
+    status = kernel_status(M, Md, near, Jds[:1] * 2, kw["columns"], None, True, True, 0.05)
     assert status == hierarchy_kernel.LEVEL_NEAR_SINGULAR
-    got = hierarchy_kernel.prioritize(M, near, **kw)
+    got = compiled(M, near, **kw)
     want = reference.prioritize(M, near, **kw)
     assert want.levels[1].singular_damping is not None
     assert_same_hierarchy(got, want, tol=0.0)
     # Without the handling that level raises, from the kernel's dispatch as from the reference.
     with pytest.raises(reference.HierarchyError, match="level 2"):
-        hierarchy_kernel.prioritize(M, [J1, 2.0 * J1], columns=((0,), (0, 1)), check=False)
+        compiled(M, [J1, 2.0 * J1], columns=((0,), (0, 1)))
 
     # An ill-conditioned split (A1 nearly singular) is re-chosen by the reference.
     A = rng.standard_normal((2, 7))
     A[1, :2] = A[0, :2] * (1.0 + 1e-6)
     kw = dict(columns=((0, 1),), check=False)
-    status, _, _ = hierarchy_kernel._run(
-        M, M, [A], [A], kw["columns"], None, False, False,
-        hierarchy_kernel._params(0.0, 1e-10, 1e3),
-    )  # fmt: skip
+    status = kernel_status(M, M, [A], [A], kw["columns"], None, False, False)
     assert status == hierarchy_kernel.SPLIT_ILL_CONDITIONED
-    got = hierarchy_kernel.prioritize(M, [A], **kw)
+    got = compiled(M, [A], **kw)
     assert got.columns != ((0, 1),)
     assert_same_hierarchy(got, reference.prioritize(M, [A], **kw), tol=0.0)
 
@@ -190,7 +203,7 @@ def assert_identical_hierarchy(got, want):
 
 @needs_jit
 def test_fixed_stack_is_prioritize_bit_for_bit_and_falls_back_with_it(monkeypatch):
-    """`FixedStack` (TaskHierarchy's per-tick call) returns exactly `prioritize`'s Hierarchy on
+    """`FixedStack` (TaskHierarchy's per-tick call) returns `prioritize`'s Hierarchy on
     the kernel's path (1 to 4 levels, with and without derivatives, with the singularity
     handling's blocks), and hands the call to `prioritize` — the reference — when the kernel
     gives the tick back, when the call does not fit its set-up, and for a set-up the kernel
@@ -205,18 +218,21 @@ def test_fixed_stack_is_prioritize_bit_for_bit_and_falls_back_with_it(monkeypatc
             dots = dict(M_dot=Md, jacobian_dots=Jds) if with_dots else {}
             kw = dict(columns=columns, nullspace_dot=False, sigma_start=1e-3, sigma_end=5e-4)
             kw["blocks"] = tuple((d,) for d in dims)
-            fixed = hierarchy_kernel.FixedStack(n=7, dims=dims, with_dots=with_dots, **kw)
-            want = hierarchy_kernel.prioritize(M, Js, check=False, **dots, **kw)
+            fixed = FixedStack(n=7, dims=dims, with_dots=with_dots, **kw)
+            assert fixed.compiled
+            want = reference.prioritize(M, Js, check=False, **dots, **kw)
             got = fixed(M, Js, dots.get("M_dot"), dots.get("jacobian_dots"))
-            assert_identical_hierarchy(got, want)
+            assert_same_hierarchy(got, want)
     # The kernel hands the tick back, a call with the wrong sizes, an svd set-up: `prioritize`.
     calls = []
+    from drake_prioctl.controller import stack as stack_module
+
     monkeypatch.setattr(
-        hierarchy_kernel,
+        stack_module,
         "prioritize",
         lambda *a, **k: calls.append(k) or reference.prioritize(*a, **k),
     )
-    fixed = hierarchy_kernel.FixedStack(n=7, dims=dims, with_dots=True, **kw)
+    fixed = FixedStack(n=7, dims=dims, with_dots=True, **kw)
     with monkeypatch.context() as m:
         m.setattr(hierarchy_kernel, "_kernel", lambda *a: (hierarchy_kernel.SINGULAR_INVERSE, None))
         assert_identical_hierarchy(
@@ -226,7 +242,8 @@ def test_fixed_stack_is_prioritize_bit_for_bit_and_falls_back_with_it(monkeypatc
     assert calls and calls[-1]["check"] is False and calls[-1]["columns"] == columns
     fixed(M, Js, None, None)  # without the derivatives it was made for
     assert len(calls) == 2
-    svd = hierarchy_kernel.FixedStack(n=7, dims=dims, with_dots=False, method="svd")
+    svd = FixedStack(n=7, dims=dims, with_dots=False, method="svd")
+    assert not svd.compiled
     assert_identical_hierarchy(svd(M, Js), reference.prioritize(M, Js, method="svd", check=False))
     assert len(calls) == 3
 
@@ -236,13 +253,15 @@ def test_numpy_path_when_the_jit_is_switched_off():
     reference's result."""
     code = (
         "import sys, numpy as np\n"
-        "from drake_prioctl import hierarchy, hierarchy_kernel, jit\n"
+        "from drake_prioctl.controller import hierarchy\n"
+        "from drake_prioctl.controller.stack import FixedStack\n"
+        "from drake_prioctl.fast import jit\n"
         "assert not jit.enabled() and 'numba' not in sys.modules, jit.disabled_because()\n"
         "rng = np.random.default_rng(0)\n"
         "B = rng.standard_normal((7, 7)); M = B @ B.T + np.eye(7)\n"
         "Js = [rng.standard_normal((2, 7)), rng.standard_normal((1, 7))]\n"
         "cols = hierarchy.prioritize(M, Js).columns\n"
-        "a = hierarchy_kernel.prioritize(M, Js, columns=cols, check=False)\n"
+        "a = FixedStack(n=7, dims=[2, 1], with_dots=False, columns=cols)(M, Js)\n"
         "b = hierarchy.prioritize(M, Js, columns=cols, check=False)\n"
         "assert all((x.Jbar_pinv == y.Jbar_pinv).all() for x, y in zip(a.levels, b.levels))\n"
         "print('numpy path')\n"
@@ -340,7 +359,8 @@ def test_task_hierarchy_port_runs_the_kernel_and_matches_the_reference(case, mon
     from pydrake.multibody.plant import MultibodyPlant
 
     from drake_prioctl.builder import make_tasks
-    from drake_prioctl.controller.task_systems import ArmDynamicsSystem, TaskHierarchy
+    from drake_prioctl.controller.dynamics import ArmDynamicsSystem
+    from drake_prioctl.controller.hierarchy_system import TaskHierarchy
     from drake_prioctl.models import PAPER_Q, add_robot
     from drake_prioctl.scenarios import load_scenario, resolved
 
@@ -378,7 +398,6 @@ def test_task_hierarchy_port_runs_the_kernel_and_matches_the_reference(case, mon
             m.setattr(
                 hierarchy_kernel, "_kernel", lambda *a: (hierarchy_kernel.SINGULAR_INVERSE, None)
             )
-            m.setattr(hierarchy_kernel, "prioritize", reference.prioritize)
             want = dut.compute(dyn)
         ctx = dut.CreateDefaultContext()
         dut.GetInputPort("arm_dynamics").FixValue(ctx, AbstractValue.Make(dyn))
@@ -396,7 +415,7 @@ def test_a_fresh_cache_compiles_once_and_says_so(tmp_path):
     stderr; the second loads them from that folder without the notice."""
     code = (
         "import numpy as np\n"
-        "from drake_prioctl import hierarchy_kernel, jit, observer_kernel\n"
+        "from drake_prioctl.fast import hierarchy_kernel, jit, observer_kernel\n"
         "assert hierarchy_kernel.warm_up() and observer_kernel.available()\n"
         "print(jit.cache_dir())\n"
     )
@@ -416,14 +435,6 @@ def test_a_fresh_cache_compiles_once_and_says_so(tmp_path):
     assert any((tmp_path / "cache").rglob("*.nbi"))
 
 
-def test_dispatch_has_the_reference_signature():
-    """`hierarchy_kernel.prioritize` takes exactly the arguments (names, kinds, defaults) of
-    `hierarchy.prioritize`, so either can stand for the other."""
-    import inspect
-
-    assert inspect.signature(hierarchy_kernel.prioritize) == inspect.signature(reference.prioritize)
-
-
 def test_numpy_path_with_one_warning_when_numba_is_missing():
     """Without an importable numba, importing the kernels warns once, naming the cause, and the
     dispatch and the observer take the numpy path."""
@@ -436,7 +447,7 @@ def test_numpy_path_with_one_warning_when_numba_is_missing():
         "sys.meta_path.insert(0, NoNumba())\n"
         "warnings.simplefilter('always')\n"
         "with warnings.catch_warnings(record=True) as caught:\n"
-        "    from drake_prioctl import hierarchy_kernel, jit, observer_kernel\n"
+        "    from drake_prioctl.fast import hierarchy_kernel, jit, observer_kernel\n"
         "assert not jit.enabled() and not observer_kernel.available()\n"
         "assert len(caught) == 1, [str(w.message) for w in caught]\n"
         "print(caught[0].message)\n"

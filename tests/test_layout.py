@@ -109,11 +109,16 @@ def folder_violations(graph: dict[str, set[str]]) -> list[str]:
 def test_folders_show_the_architecture():
     """The controller never imports the world and the world never imports the controller; the
     compiled kernels import nothing of the package; the scenario data and the robot models
-    import no system. The controller's math reference imports only the errors."""
+    import no system. The controller's math reference (eqs 6–15: hierarchy, bases,
+    level_inertia) imports only itself and the errors."""
     graph = import_graph()
     assert graph["drake_prioctl.controller.diagram"] and graph["drake_prioctl.world.station"]
     assert folder_violations(graph) == []
-    assert graph["drake_prioctl.controller.hierarchy"] <= {"drake_prioctl.errors"}
+    reference = {
+        f"drake_prioctl.controller.{name}" for name in ("hierarchy", "bases", "level_inertia")
+    }
+    for name in reference:
+        assert graph[name] <= reference | {"drake_prioctl.errors"}, (name, graph[name])
 
 
 def test_folder_rules_can_fail():

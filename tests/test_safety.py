@@ -10,17 +10,12 @@ from pydrake.systems.analysis import Simulator
 
 from drake_prioctl.builder import build_scenario
 from drake_prioctl.cli import main
-from drake_prioctl.controller.hierarchy import prioritize, singular_weights
-from drake_prioctl.controller.safety import (
-    SafetySupervisor,
-    SingularityMonitor,
-    TorqueLimiter,
-    limit_torque,
-    supervise,
-    track_singular,
-    within,
-)
-from drake_prioctl.controller.task_systems import saturated_command
+from drake_prioctl.controller.hierarchy import prioritize
+from drake_prioctl.controller.level_inertia import singular_weights
+from drake_prioctl.controller.limiter import TorqueLimiter, limit_torque, within
+from drake_prioctl.controller.safety import SafetySupervisor, supervise
+from drake_prioctl.controller.singularity import SingularityMonitor, track_singular
+from drake_prioctl.controller.task_level import saturated_command
 from drake_prioctl.errors import ConfigError, SimulationDiverged
 from drake_prioctl.overrides import apply_overrides, parse_assignment
 from drake_prioctl.run import simulate

@@ -11,8 +11,9 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_prioctl.builder import make_tasks
-from drake_prioctl.controller.task_systems import ArmDynamicsSystem, TaskHierarchy
-from drake_prioctl.controller.tasks import StackKinematics
+from drake_prioctl.controller.dynamics import ArmDynamicsSystem
+from drake_prioctl.controller.hierarchy_system import TaskHierarchy
+from drake_prioctl.controller.kinematics import StackKinematics
 from drake_prioctl.models import make_model_plant
 from drake_prioctl.scenarios import load_scenario, resolved
 

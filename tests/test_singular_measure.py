@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from drake_prioctl.controller.hierarchy import prioritize, task_scales, uncovered
+from drake_prioctl.controller.hierarchy import prioritize
+from drake_prioctl.controller.level_inertia import task_scales, uncovered
 
 
 def _spd(n: int, rng) -> np.ndarray:
@@ -69,7 +70,8 @@ def test_protect_levels_keeps_strict_priority_and_is_identity_when_healthy():
     """protect_levels removes a torque's effect on the levels above (J̄_1 M⁻¹ τ' = 0 for any τ),
     and leaves a lower level's or the null space's torque unchanged when every level is healthy
     (eq 14 already holds), over random stacks."""
-    from drake_prioctl.controller.hierarchy import prioritize, protect_levels
+    from drake_prioctl.controller.hierarchy import prioritize
+    from drake_prioctl.controller.level_inertia import protect_levels
 
     rng = np.random.default_rng(3)
     for _ in range(20):

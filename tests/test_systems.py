@@ -7,14 +7,11 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_prioctl.builder import build_scenario, make_tasks
+from drake_prioctl.controller.dynamics import ArmDynamicsSystem, GravityCoriolisCompensation
+from drake_prioctl.controller.hierarchy_system import TaskHierarchy
+from drake_prioctl.controller.null_space import NullSpaceImpedance
 from drake_prioctl.controller.observer import MomentumObserver
-from drake_prioctl.controller.task_systems import (
-    ArmDynamicsSystem,
-    GravityCoriolisCompensation,
-    NullSpaceImpedance,
-    TaskHierarchy,
-    TaskLevelController,
-)
+from drake_prioctl.controller.task_level import TaskLevelController
 from drake_prioctl.models import PAPER_Q, add_robot
 from drake_prioctl.scenarios import load_scenario, resolved
 from drake_prioctl.world.pushes import Push, PushSource

@@ -88,8 +88,9 @@ def test_lost_rank_command_is_weighted_by_w_to_the_fourth_and_identity_when_heal
     """lost_rank_command: a healthy level's command is unchanged (B = J̄ M⁻¹ J̄ᵀ Λ̄ = I), and a
     level that all but loses a row to the level above has its command scaled by w⁴ along each
     eigenvector of J̄ M⁻¹ J̄ᵀ, w the singularity handling's weight of that direction."""
-    from drake_prioctl.controller.hierarchy import prioritize, singular_weights
-    from drake_prioctl.controller.task_systems import lost_rank_command
+    from drake_prioctl.controller.hierarchy import prioritize
+    from drake_prioctl.controller.level_inertia import singular_weights
+    from drake_prioctl.controller.task_level import lost_rank_command
 
     rng = np.random.default_rng(11)
     B = rng.standard_normal((7, 7))

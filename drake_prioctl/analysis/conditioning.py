@@ -1,7 +1,7 @@
 """How exact a level stays along its well-conditioned directions (Remark 4).
 
 Near a singularity the singularity handling takes a level's ill-conditioned directions out of
-its task (`hierarchy.singular_weights`); the promise is that the other directions stay exact.
+its task (`level_inertia.singular_weights`); the promise is that the other directions stay exact.
 This measures that promise from a run's log, with the controller's own model: at each logged
 configuration, level i's J̄_i M⁻¹ J̄_iᵀ (each task's rows unit-scaled as `prioritize(blocks=...)`
 scales them) = U diag(λ) Uᵀ, the relative σ_k = √(λ_k / λ_max(J_i M⁻¹ J_iᵀ)), and the task
@@ -13,7 +13,8 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_prioctl.controller.hierarchy import prioritize, task_scales
+from drake_prioctl.controller.hierarchy import prioritize
+from drake_prioctl.controller.level_inertia import task_scales
 
 
 def healthy_projector(Linv: np.ndarray, raw: np.ndarray, threshold: float) -> np.ndarray:

@@ -7,7 +7,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.baselines.laws import posture_torque
-from drake_prioctl.controller.tasks import TaskKinematics
+from drake_prioctl.controller.kinematics import TaskKinematics
 from drake_prioctl.errors import ConfigError
 
 

@@ -4,7 +4,7 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
-from drake_prioctl.controller.tasks import TaskKinematics
+from drake_prioctl.controller.kinematics import TaskKinematics
 
 
 class TaskErrorMonitor(LeafSystem):

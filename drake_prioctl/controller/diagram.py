@@ -11,9 +11,13 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Adder
 
+from drake_prioctl.controller.dynamics import ArmDynamicsSystem, GravityCoriolisCompensation
+from drake_prioctl.controller.hierarchy_system import TaskHierarchy
 from drake_prioctl.controller.joint_limits import JointLimitGuard
+from drake_prioctl.controller.limiter import TorqueLimiter
+from drake_prioctl.controller.null_space import NullSpaceImpedance
 from drake_prioctl.controller.observer import MomentumObserver
-from drake_prioctl.controller.safety import SafetySupervisor, SingularityMonitor, TorqueLimiter
+from drake_prioctl.controller.safety import SafetySupervisor
 from drake_prioctl.controller.setup import (
     effort_limits,
     has_force,
@@ -24,14 +28,9 @@ from drake_prioctl.controller.setup import (
     task_bounds,
     velocity_limits,
 )
+from drake_prioctl.controller.singularity import SingularityMonitor
 from drake_prioctl.controller.tare import ResidualTare
-from drake_prioctl.controller.task_systems import (
-    ArmDynamicsSystem,
-    GravityCoriolisCompensation,
-    NullSpaceImpedance,
-    TaskHierarchy,
-    TaskLevelController,
-)
+from drake_prioctl.controller.task_level import TaskLevelController
 from drake_prioctl.controller.watchdog import LoopWatchdog
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.filters import low_pass_filter

@@ -1,40 +1,35 @@
 """Eqs 6–15 with their derivatives as one compiled kernel, for any number of levels.
 
-:func:`prioritize` has the signature of `hierarchy.prioritize` and returns the same `Hierarchy`;
-it runs the compiled kernel on the path the controller takes every tick — Ott's basis with the
-given, fixed column splits, no damping, every level healthy — and `hierarchy.prioritize` (the
-numpy reference) for everything else: ``method="svd"``, ``damping > 0``, a split to choose or
-re-choose (its A1 ill-conditioned), a level near a singularity (the cheap bound on its relative
-σ_min does not clear ``sigma_start``, or ``rank_tol`` without the handling), validation
-(``check=True``). The kernel decides this itself, from the same quantities the numpy code tests,
-and hands the tick back to the reference when one fails, so the behaviour is that of
-`hierarchy.prioritize` and only the speed differs.
+Arrays in, a status and one flat buffer out; nothing of the package is imported, and the numpy
+reference (`drake_prioctl.controller.hierarchy`) is the definition this kernel is tested against.
+`drake_prioctl.controller.stack.FixedStack` is the one place that chooses between the two: it
+runs this kernel on the path the controller takes every tick — Ott's basis with given, fixed
+column splits, no damping, every level healthy — and the reference whenever the kernel hands the
+tick back (a status other than OK): a split's A1 ill-conditioned, a level near a singularity (the
+cheap bound on its relative σ_min does not clear ``sigma_start``, or ``rank_tol`` without the
+handling), a singular inverse.
 
-The kernel repeats `hierarchy._hierarchy` step for step (see its docstring for the math and the
-readings of the paper): M⁻¹; per level J̄_i, J̄_i M⁻¹, Λ̄_i, J̄_i^#, J̄̇_i; per stack the split
-A1, X = A1⁻¹ A2, Z_i = [−Xᵀ, I] (columns put back), Z M Zᵀ and its inverse, and
-dZ = [−dXᵀ, 0] with dX = A1⁻¹ (dA2 − dA1 X); the null-space level last. The stack of levels 1..i
-is the first m_i rows of the stacked Jacobian, so nothing is concatenated per level. Products are
-loops over the 7×7 matrices and inverses a Gauss–Jordan elimination with partial pivoting (no
-BLAS or LAPACK call, hence no SciPy).
+The kernel repeats the reference step for step: M⁻¹; per level J̄_i, J̄_i M⁻¹, Λ̄_i, J̄_i^#,
+J̄̇_i; per stack the split A1, X = A1⁻¹ A2, Z_i = [−Xᵀ, I] (columns put back), Z M Zᵀ and its
+inverse, and dZ = [−dXᵀ, 0] with dX = A1⁻¹ (dA2 − dA1 X); the null-space level last. The stack
+of levels 1..i is the first m_i rows of the stacked Jacobian, so nothing is concatenated per
+level. Products are loops over the 7×7 matrices and inverses a Gauss–Jordan elimination with
+partial pivoting (no BLAS or LAPACK call, hence no SciPy).
 
 Inputs go in as one stacked (Σ n_i, n) array with the level sizes; results come out in one flat
-buffer, whose layout (`_plan`) is fixed per stack shape and cut into views here.
+buffer, whose layout (`Layout`) is fixed per stack shape; `Layout.views` says where each array is.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
-from drake_prioctl.controller import hierarchy as reference
-from drake_prioctl.controller.hierarchy import Hierarchy, Level, record
 from drake_prioctl.fast import jit
 
-__all__ = ["FixedStack", "prioritize", "warm_up"]
+__all__ = ["Layout", "OK", "layout", "params", "run", "warm_up"]
 
 # Status codes of the kernel: 0 done; otherwise why the tick goes to the reference.
 OK, SINGULAR_INVERSE, SPLIT_ILL_CONDITIONED, LEVEL_NEAR_SINGULAR = 0, 1, 2, 3
@@ -121,10 +116,10 @@ def _trace(A):
 def _level_lambda(Linv, J, JMinv_raw, first, sizes, sigma_start, rank_tol, Lam, work):
     """Λ̄ = Linv⁻¹ into `Lam` and the level's σ, or -1 when the level is not healthy.
 
-    The test of `hierarchy._lambda_singular` (with the handling, `sigma_start` > 0) or
-    `hierarchy._lambda` (without, against `rank_tol`), on their cheap bound
+    The test of `level_inertia.lambda_singular` (with the handling, `sigma_start` > 0) or
+    `level_inertia.damped_lambda` (without, against `rank_tol`), on their cheap bound
     tr(J M⁻¹ Jᵀ) tr(Linv⁻¹); with the handling and several tasks in the level, first scaled per
-    task as `hierarchy.task_scales` does. `JMinv_raw` is J M⁻¹ of the raw J (lower levels).
+    task as `level_inertia.task_scales` does. `JMinv_raw` is J M⁻¹ of the raw J (lower levels).
     """
     k = Linv.shape[0]
     scale = np.ones(k)
@@ -340,8 +335,11 @@ def _kernel(M, Md, Jst, Jdst, dims, cols, block_sizes, block_count, offsets, siz
 # ----------------------------------------------------------------------------------------------
 
 
-class _Plan:
-    """What a stack shape needs, computed once: the kernel's index arrays and buffer layout."""
+class Layout:
+    """What a stack shape needs, computed once: the kernel's index arrays and buffer layout.
+
+    `columns` are the Ott splits of Z_1 .. Z_L, each sorted and valid (the caller checks them).
+    """
 
     __slots__ = (
         "dims",
@@ -359,13 +357,8 @@ class _Plan:
     def __init__(self, n, dims, columns, blocks, with_dots, nullspace_dot):
         self.n = n
         self.dims = np.array(dims, dtype=np.int64)
-        splits = []
-        m = 0
-        for i, cols in enumerate(columns):
-            m += dims[i]
-            splits.append(reference._check_columns(cols, m, n, i))
-        self.columns = tuple(splits)  # sorted, as the reference returns them
-        self.cols = np.array([j for split in splits for j in split], dtype=np.int64)
+        self.columns = tuple(tuple(split) for split in columns)
+        self.cols = np.array([j for split in self.columns for j in split], dtype=np.int64)
         sizes = [tuple(b) for b in blocks] if blocks is not None else [(d,) for d in dims]
         self.block_sizes = np.array([s for b in sizes for s in b], dtype=np.int64)
         self.block_count = np.array([len(b) for b in sizes], dtype=np.int64)
@@ -429,68 +422,24 @@ class _Plan:
         )
         return tuple(tasks), tuple(Zs), null, spec(o[0], n, n)
 
-    def unpack(self, buf, Js, Jds, with_dots) -> Hierarchy:
-        """The `Hierarchy` of the buffer: views into it, level 1 sharing J_1 and J̇_1."""
-        tasks, zs, null, minv = self.views
-        levels = []
-        view = _view
-        for Jbar, Jpinv, Lam, Jbar_dot, JMinv, sig in tasks:
-            if Jbar:
-                jbar = view(buf, Jbar)
-                jbar_dot = view(buf, Jbar_dot) if Jbar_dot else None
-            else:
-                jbar = Js[0]
-                jbar_dot = Jds[0] if with_dots else None
-            levels.append(
-                _level(
-                    jbar,
-                    view(buf, Jpinv),
-                    view(buf, Lam),
-                    jbar_dot,
-                    view(buf, JMinv),
-                    float(buf[sig]),
-                )
-            )
-        Zs = tuple([view(buf, z) for z in zs])
-        S, W, dS, WZ = null
-        levels.append(
-            _level(
-                view(buf, S), Zs[-1].T, view(buf, W), view(buf, dS) if dS else None, view(buf, WZ)
-            )
-        )
-        return Hierarchy(tuple(levels), Zs, self.columns, view(buf, minv), "ott")
 
-
-def _view(buf, spec):
+def view(buf, spec):
     """The array `spec` = (start, stop, shape) of the kernel's buffer, a view."""
     return buf[spec[0] : spec[1]].reshape(spec[2])
 
 
-def _level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma=1.0) -> Level:
-    """`Level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma)` as a `record`, faster than
-    the constructor (a tick builds one per level)."""
-    return record(
-        Level,
-        Jbar=Jbar,
-        Jbar_pinv=Jbar_pinv,
-        Lambda=Lambda,
-        Jbar_dot=Jbar_dot,
-        Jbar_Minv=Jbar_Minv,
-        sigma=sigma,
-        singular_damping=None,
-    )
-
-
 @functools.lru_cache(maxsize=64)
-def _plan(n, dims, columns, blocks, with_dots, nullspace_dot) -> _Plan:
-    return _Plan(n, dims, columns, blocks, with_dots, nullspace_dot)
+def layout(n, dims, columns, blocks, with_dots, nullspace_dot) -> Layout:
+    """The `Layout` of one stack shape, made once per shape (its arguments are tuples)."""
+    return Layout(n, dims, columns, blocks, with_dots, nullspace_dot)
 
 
 _PARAMS_CACHE: dict = {}
 _state = {"ready": False}
 
 
-def _params(sigma_start, rank_tol, reselect_condition) -> np.ndarray:
+def params(sigma_start, rank_tol, reselect_condition) -> np.ndarray:
+    """The kernel's parameter array, one read-only array per distinct value."""
     key = (sigma_start, rank_tol, reselect_condition)
     p = _PARAMS_CACHE.get(key)
     if p is None:
@@ -501,8 +450,8 @@ def _params(sigma_start, rank_tol, reselect_condition) -> np.ndarray:
 
 def warm_up() -> bool:
     """Compile (or load from the cache) the kernel now, once per process, so that the first
-    control tick does not pay for it; False when the numpy path is in use. TaskHierarchy calls
-    it at construction."""
+    control tick does not pay for it; False when the JIT is off (the numpy reference then runs).
+    FixedStack calls it at construction."""
     if _state["ready"] or not jit.enabled():
         return _state["ready"] and jit.enabled()
 
@@ -511,24 +460,16 @@ def warm_up() -> bool:
         B = rng.standard_normal((7, 7))
         M = B @ B.T + 7.0 * np.eye(7)
         J = rng.standard_normal((4, 7))
-        _run(M, M, [J[:3], J[3:]], [J[:3], J[3:]], ((0, 1, 2), (0, 1, 2, 3)), None, True, True)
+        shape = layout(7, (3, 1), ((0, 1, 2), (0, 1, 2, 3)), None, True, True)
+        run(shape, M, M, [J[:3], J[3:]], [J[:3], J[3:]], True, params(0.0, 1e-10, 1e3))
 
     _state["ready"] = jit.first_call("the eqs 6–15 kernel", call)
     return _state["ready"]
 
 
-def _run(M, Md, Js, Jds, columns, blocks, with_dots, nullspace_dot, params=None):
-    n = M.shape[0]
-    dims = tuple(J.shape[0] for J in Js)
-    plan = _plan(n, dims, columns, blocks, with_dots, nullspace_dot)
-    if params is None:
-        params = _params(0.0, 1e-10, 1e3)
-    status, buf = _call(plan, M, Md, Js, Jds, with_dots, params)
-    return status, plan, buf
-
-
-def _call(plan, M, Md, Js, Jds, with_dots, params):
-    """The kernel on stacked, contiguous inputs for `plan`: (status, buffer)."""
+def run(plan: Layout, M, Md, Js, Jds, with_dots: bool, params: np.ndarray):
+    """The kernel on the level Jacobians `Js` (and their derivatives `Jds`, with `Md` = Ṁ) for
+    `plan`: (status, buffer); status OK means the buffer holds the hierarchy."""
     Jst = np.ascontiguousarray(Js[0] if len(Js) == 1 else np.concatenate(Js), dtype=float)
     if with_dots:
         Jdst = np.ascontiguousarray(Jds[0] if len(Jds) == 1 else np.concatenate(Jds), dtype=float)
@@ -549,135 +490,3 @@ def _call(plan, M, Md, Js, Jds, with_dots, params):
         plan.flags,
         params,
     )
-
-
-def _kernel_setup(method, damping, columns) -> bool:
-    """Whether a set-up is the kernel's: Ott's basis, no damping, every split given as a tuple,
-    and the kernel compiled (or loaded) with the JIT on."""
-    return (
-        method == "ott"
-        and damping == 0.0
-        and type(columns) is tuple
-        and all(columns)
-        and (_state["ready"] or warm_up())
-    )
-
-
-def prioritize(
-    M: np.ndarray,
-    jacobians: Sequence[np.ndarray],
-    *,
-    M_dot: np.ndarray | None = None,
-    jacobian_dots: Sequence[np.ndarray] | None = None,
-    columns: Sequence[Sequence[int] | None] | None = None,
-    method: str = "ott",
-    damping: float = 0.0,
-    rank_tol: float = 1e-10,
-    reselect_condition: float = 1e3,
-    nullspace_dot: bool = True,
-    check: bool = True,
-    sigma_start: float = 0.0,
-    sigma_end: float = 0.0,
-    blocks: Sequence[Sequence[int]] | None = None,
-) -> Hierarchy:
-    """`hierarchy.prioritize` (same arguments, same result), compiled on the controller's path.
-
-    The kernel runs when ``check=False`` (the caller validated its set-up, as TaskHierarchy
-    does), ``method="ott"``, ``damping=0``, every split in ``columns`` given (hashable tuples)
-    and the JIT on (`jit`); it returns the tick to the reference when a split's A1 is
-    ill-conditioned or a level is not clearly healthy. Everything else is the reference.
-    """
-    if (
-        check
-        or not _kernel_setup(method, damping, columns)
-        or (M_dot is None) != (jacobian_dots is None)
-    ):
-        status = None
-    else:
-        with_dots = M_dot is not None
-        try:
-            status, plan, buf = _run(
-                M,
-                M_dot,
-                jacobians,
-                jacobian_dots,
-                columns,
-                blocks,
-                with_dots,
-                bool(nullspace_dot),
-                _params(float(sigma_start), float(rank_tol), float(reselect_condition)),
-            )
-        except TypeError:  # unhashable columns or blocks: not a fixed set-up
-            status = None
-    if status == OK:
-        return plan.unpack(buf, jacobians, jacobian_dots, with_dots)
-    return reference.prioritize(
-        M,
-        jacobians,
-        M_dot=M_dot,
-        jacobian_dots=jacobian_dots,
-        columns=columns,
-        method=method,
-        damping=damping,
-        rank_tol=rank_tol,
-        reselect_condition=reselect_condition,
-        nullspace_dot=nullspace_dot,
-        check=check,
-        sigma_start=sigma_start,
-        sigma_end=sigma_end,
-        blocks=blocks,
-    )
-
-
-class FixedStack:
-    """`prioritize` for one set-up fixed at construction, as TaskHierarchy calls it every tick.
-
-    ``FixedStack(n=..., dims=..., columns=..., ...)(M, jacobians, M_dot, jacobian_dots)`` is
-    ``prioritize(M, jacobians, M_dot=M_dot, jacobian_dots=jacobian_dots, columns=columns,
-    check=False, ...)`` — the same `Hierarchy` — with what depends only on the set-up (the checks
-    of the compiled path, the plan, the parameter array) done once here instead of per call.
-    When the set-up is not the kernel's (see `prioritize`), or the kernel hands a tick back, the
-    call is `prioritize` itself.
-
-    Args:
-        n: nv.
-        dims: each level's n_i.
-        with_dots: whether calls pass M_dot and the J̇_i.
-        options: the other keyword arguments of `prioritize` (``columns``, ``method``, …);
-            ``check`` is False.
-    """
-
-    def __init__(self, *, n: int, dims: Sequence[int], with_dots: bool, **options):
-        self._options = dict(options, check=False)
-        self._with_dots = bool(with_dots)
-        self._dims = [int(d) for d in dims]
-        self._plan = self._params = None
-        columns = options.get("columns")
-        if _kernel_setup(options.get("method", "ott"), options.get("damping", 0.0), columns):
-            nullspace_dot = bool(options.get("nullspace_dot", True))
-            blocks = options.get("blocks")
-            try:
-                plan = _plan(n, tuple(self._dims), columns, blocks, self._with_dots, nullspace_dot)
-            except TypeError:  # unhashable columns or blocks: not a fixed set-up
-                return
-            self._plan = plan
-            self._params = _params(
-                float(options.get("sigma_start", 0.0)),
-                float(options.get("rank_tol", 1e-10)),
-                float(options.get("reselect_condition", 1e3)),
-            )
-
-    def __call__(self, M, jacobians, M_dot=None, jacobian_dots=None) -> Hierarchy:
-        """`prioritize(M, jacobians, M_dot=M_dot, jacobian_dots=jacobian_dots, **set-up)`."""
-        plan = self._plan
-        with_dots = self._with_dots
-        if (
-            plan is not None
-            and (M_dot is not None) is with_dots
-            and (jacobian_dots is not None) is with_dots
-            and [J.shape[0] for J in jacobians] == self._dims
-        ):
-            status, buf = _call(plan, M, M_dot, jacobians, jacobian_dots, with_dots, self._params)
-            if status == OK:
-                return plan.unpack(buf, jacobians, jacobian_dots, with_dots)
-        return prioritize(M, jacobians, M_dot=M_dot, jacobian_dots=jacobian_dots, **self._options)
