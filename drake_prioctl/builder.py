@@ -80,6 +80,8 @@ def add_controller(
     scenario: Scenario,
     *,
     model_plant: MultibodyPlant | None = None,
+    levels=None,
+    desired_inputs=(),
 ) -> dict[str, object]:
     """Wire the prioritized controller–observer of `scenario` to `plant` (finalized, in
     `builder`): a PrioritizedController named "controller", and between it and `plant` the
@@ -88,13 +90,18 @@ def add_controller(
 
     `plant` is the simulated robot; the controller computes with `model_plant`, a standalone
     plant of the nominal robot (by default `make_model_plant` of the scenario's robot and tool),
-    never with `plant`: the simulated robot's `robot_errors` stay unknown to it. Returns the
+    never with `plant`: the simulated robot's `robot_errors` stay unknown to it. `levels` (task
+    objects made on `model_plant`, tasks of one's own among them) replace the scenario's levels;
+    the tasks named in `desired_inputs` take their reference from the controller's exported
+    `<task>_desired` input (see PrioritizedController). Returns the
     systems by name: the PrioritizedController under "controller_diagram" (connect loggers to
     its exported ports) and, for reading their parameters, its parts ("observer", "level_1",
     …) and the interface's ("ft_sensor", "joint_sensing", …), the model under "model_plant".
     """
     s = resolved(scenario)
-    controller = PrioritizedController(scenario=s, model_plant=model_plant)
+    controller = PrioritizedController(
+        scenario=s, model_plant=model_plant, levels=levels, desired_inputs=desired_inputs
+    )
     return _add_connected(builder, plant, s, controller)
 
 
@@ -236,7 +243,7 @@ def check_force_directions(built: BuiltScenario) -> None:
     plant.SetPositions(context, s.q_initial)
     for k, tasks in enumerate(built.controller.tasks):
         for j, task in enumerate(tasks):
-            if task.kind != "force":
+            if not task.uses_force:
                 continue
             p = task.frame.CalcPoseInWorld(context) @ task.point
             best = None

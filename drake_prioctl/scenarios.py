@@ -65,6 +65,12 @@ class TaskConfig:
         contact_threshold: force only: |f_f| above which the tool is in contact [N].
         kd_contact: force only: K_fd in contact [1/s]; empty: kd (see ForceTask).
         integral_band: force only: the integral runs only while |f̃| ≤ this [N]; 0: always.
+        waypoints: position only: a moving target, points of x_d in world [m] (each 3
+            numbers) at `waypoint_times` [s], joined by a cubic spline with continuous
+            acceleration that starts and ends at rest; before the first time x_d is the first
+            point, after the last the last one. Empty: the fixed `target`.
+        waypoint_times: increasing times of the waypoints [s], as many as `waypoints`.
+        feedforward: use the reference's ẋ_d and ẍ_d (eq 24); false: regulate to x_d only.
 
     A force task (eq 23) presses the tool tip: frame "tool_tip", `target` = f_d, the force the
     tool exerts on the environment in world [N] (pressing down is f_z < 0); it needs `tool`.
@@ -83,6 +89,9 @@ class TaskConfig:
     contact_threshold: float = 0.2
     kd_contact: list[float] = dataclasses.field(default_factory=list)
     integral_band: float = 0.0
+    waypoints: list[list[float]] = dataclasses.field(default_factory=list)
+    waypoint_times: list[float] = dataclasses.field(default_factory=list)
+    feedforward: bool = True
 
 
 @dataclasses.dataclass
@@ -385,6 +394,7 @@ def resolved(scenario: Scenario) -> Scenario:
                     )
                 if len(task.target) != 3:
                     raise ConfigError(f"{field}.target", task.target, "f_d: 3 numbers [N]")
+            _check_waypoints(task, field)
         _check_axis_conflicts(level, f"levels[{i}]")
         dims.append(dim)
     if sum(dims) >= n:
@@ -542,6 +552,27 @@ def _check_sensing(s: Scenario) -> None:
         )
     if not (np.isfinite(s.observer.contact_cutoff_hz) and s.observer.contact_cutoff_hz >= 0):
         raise ConfigError("observer.contact_cutoff_hz", s.observer.contact_cutoff_hz, ">= 0 [Hz]")
+
+
+def _check_waypoints(task: TaskConfig, field: str) -> None:
+    """A moving target: a position task's points, 3 numbers each, at increasing times."""
+    if not task.waypoints and not task.waypoint_times:
+        return
+    if task.kind != "position":
+        raise ConfigError(f"{field}.waypoints", task.kind, "a position task (waypoints move x_d)")
+    times = np.asarray(task.waypoint_times, dtype=float)
+    if len(task.waypoints) < 2 or times.shape != (len(task.waypoints),):
+        raise ConfigError(
+            f"{field}.waypoint_times",
+            [float(x) for x in task.waypoint_times],
+            f"one time per waypoint, at least 2 (there are {len(task.waypoints)} waypoints)",
+        )
+    if not (np.all(np.isfinite(times)) and times[0] >= 0 and np.all(np.diff(times) > 0)):
+        raise ConfigError(
+            f"{field}.waypoint_times", [float(x) for x in times], "increasing times >= 0 [s]"
+        )
+    for k, point in enumerate(task.waypoints):
+        finite_array(f"{field}.waypoints[{k}]", point, 3)
 
 
 def _check_axis_conflicts(level: LevelConfig, field: str) -> None:

@@ -100,15 +100,18 @@ def test_sensor_port_names():
 
 
 def test_force_level_ports():
-    """A level with a force task also reads force_measured; other levels do not."""
+    """A level with a force task also reads force_measured; other levels do not. Each task
+    reads its reference on its own `<task>_desired` input."""
     built = build_scenario(load_scenario("case1"))
     level1, level2 = built.systems["level_1"], built.systems["level_2"]
+    names = [t.name for t in level1.tasks]
     assert [level1.get_input_port(i).get_name() for i in range(level1.num_input_ports())] == [
         "hierarchy",
         "external_generalized_force_estimated",
+        *[f"{name}_desired" for name in names],
         "force_measured",
     ]
-    assert level2.num_input_ports() == 2
+    assert level2.num_input_ports() == 2 + len(level2.tasks) + len(level1.tasks)
     assert "ft_sensor" in built.systems
 
 

@@ -88,13 +88,18 @@ def test_scenario_block_runs(tmp_path):
 
 @pytest.mark.parametrize("index", range(len(_blocks("python"))))
 def test_python_block_runs(index):
-    """The 'build your own diagram' example builds and simulates, holding the tasks; the
+    """The 'build your own diagram' example builds and simulates, holding the tasks; the task
+    of one's own reaches its joint angle while the wrist task holds; the
     'test your own set-up' example (a test file: tests/test_testing.py runs it with pytest)
     imports and defines its test."""
     namespace: dict = {}
     exec(compile(_blocks("python")[index], str(README), "exec"), namespace)
     if "plant" not in namespace:
         assert callable(namespace["test_tool_holds_while_the_forearm_is_pushed"])
+        return
+    if "JointTask" in namespace:  # a task of one's own: level 2 holds the wrist and joint 7
+        errors = namespace["errors"]
+        assert np.abs(errors[:2]).max() < 1e-6 and abs(errors[2]) < 1e-3, errors
         return
     plant = namespace["plant"]
     ctx = plant.GetMyContextFromRoot(namespace["simulator"].get_context())

@@ -67,7 +67,8 @@ def test_port_names():
             ["hierarchy"],
         ),
         TaskLevelController(level=0, tasks=levels[0], num_velocities=7): (
-            ["hierarchy", "external_generalized_force_estimated"],
+            ["hierarchy", "external_generalized_force_estimated"]
+            + [f"{task.name}_desired" for task in levels[0]],
             ["generalized_force_commanded", "task_error"],
         ),
         NullSpaceImpedance(q_desired=PAPER_Q, stiffness=30.0, damping=5.0): (

@@ -6,6 +6,8 @@ import numpy as np
 from drake_prioctl.analysis.conditioning import well_conditioned_errors
 from drake_prioctl.analysis.disturbance import model_disturbance, split_residual_error
 from drake_prioctl.builder import BuiltScenario
+from drake_prioctl.controller.force_task import ForceTask
+from drake_prioctl.controller.tasks import OrientationTask
 from drake_prioctl.controller.watchdog import REASONS
 from drake_prioctl.scenario_world import friction_arrays, per_joint
 from drake_prioctl.scenarios import Scenario
@@ -60,16 +62,17 @@ def task_metrics(
     before the tool touches (case1_real with sensor.seed=3: 0.013 s against 0.886 s)."""
     norm = np.linalg.norm(e, axis=1)
     units = task.units
-    axes = "xyz" if task.kind == "orientation" else task.axes
+    orientation = isinstance(task, OrientationTask)  # its error ε is sin(θ/2) along an axis
+    axes = getattr(task, "axes", "xyz") if not orientation else "xyz"
     out = {
         "name": task.name,
         "level": level,
-        "kind": task.kind,
+        "kind": getattr(task, "kind", type(task).__name__),
         "units": units,
         "axes": axes,
         "dim": int(task.dim),
     }
-    if task.kind == "orientation":
+    if orientation:
         sin_half = np.clip(norm, 0.0, 1.0)  # |ε| = sin(θ/2), η = cos(θ/2) ≥ 0
         norm = 2.0 * np.arcsin(sin_half)
         out["min_eta"] = float(np.sqrt(1.0 - sin_half**2).min())
@@ -81,7 +84,7 @@ def task_metrics(
     out["peak_error"] = float(norm.max())
     out["peak_error_during_pushes"] = float(norm[during].max()) if during.any() else 0.0
     out["rms_error"] = float(np.sqrt(np.mean(norm**2)))
-    if task.kind == "force":
+    if isinstance(task, ForceTask):
         f_d = np.linalg.norm(task.target[task.rows])
         measured = np.linalg.norm(task.target[task.rows] - e, axis=1)  # |f_f| on the axes
         touching = (measured > task.contact_threshold) & (t > 0.0)

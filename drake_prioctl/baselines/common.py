@@ -68,7 +68,7 @@ def refuse_force_tasks(controller: str, levels) -> None:
     """The baselines hold position and orientation tasks; a force task is a ConfigError."""
     for i, tasks in enumerate(levels):
         for j, task in enumerate(tasks):
-            if task.kind == "force":
+            if task.uses_force:
                 raise ConfigError(
                     "controller",
                     controller,

@@ -6,10 +6,13 @@ only with its model. `BaselineController` (baselines/diagram.py) gives the compa
 controllers the same ports; setup.py holds what both are built from.
 """
 
+from collections.abc import Sequence
+
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import Adder
+from pydrake.systems.primitives import Adder, ConstantVectorSource, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from drake_prioctl.controller.dynamics import ArmDynamicsSystem, GravityCoriolisCompensation
 from drake_prioctl.controller.hierarchy_system import TaskHierarchy
@@ -31,6 +34,7 @@ from drake_prioctl.controller.setup import (
 from drake_prioctl.controller.singularity import SingularityMonitor
 from drake_prioctl.controller.tare import ResidualTare
 from drake_prioctl.controller.task_level import TaskLevelController
+from drake_prioctl.controller.tasks import Task
 from drake_prioctl.controller.watchdog import LoopWatchdog
 from drake_prioctl.errors import ConfigError, HierarchyError
 from drake_prioctl.filters import low_pass_filter
@@ -86,10 +90,27 @@ class PrioritizedController(Diagram):
     by name with the model under "model_plant".
     """
 
-    def __init__(self, *, scenario: Scenario, model_plant: MultibodyPlant | None = None):
+    def __init__(
+        self,
+        *,
+        scenario: Scenario,
+        model_plant: MultibodyPlant | None = None,
+        levels: Sequence[Sequence[Task]] | None = None,
+        desired_inputs: Sequence[str] = (),
+    ):
         super().__init__()
         s = scenario
-        plant, levels = model_and_tasks(s, model_plant)
+        if levels is None:
+            plant, levels = model_and_tasks(s, model_plant)
+            configs = [level.tasks for level in s.levels]
+        else:  # task objects of one's own, on `model_plant`, in place of the scenario's levels
+            if model_plant is None:
+                raise ConfigError("model_plant", None, "the plant the given tasks were made on")
+            plant, levels, configs = model_plant, [list(level) for level in levels], None
+        names = [task.name for level in levels for task in level]
+        for name in desired_inputs:
+            if name not in names:
+                raise ConfigError("desired_inputs", name, f"the name of a task, one of {names}")
         model_plant = plant
         # Choosing the Ott splits at q_initial is a checked prioritize: a rank-deficient level
         # or a singular start is reported here, before anything is added to the builder.
@@ -150,10 +171,15 @@ class PrioritizedController(Diagram):
                     **task_bounds(s),
                     **share,
                     slow_sigma=5.0 * s.hierarchy.singular_start,
+                    above=levels[:i],
                 ),
             )
             builder.Connect(residual, level.GetInputPort("external_generalized_force_estimated"))
             level_systems.append(level)
+        self._desired = self._add_desired(levels, configs, desired_inputs)
+        self._exported: dict = {}
+        for i, level in enumerate(level_systems):
+            self._connect_desired(level, [task for tasks in levels[: i + 1] for task in tasks])
         nullspace = self._add(
             "nullspace",
             NullSpaceImpedance(
@@ -237,6 +263,44 @@ class PrioritizedController(Diagram):
     def _add(self, name: str, system):
         self._systems[name] = self._builder.AddNamedSystem(name, system)
         return system
+
+    def _add_desired(self, levels, configs, exported) -> dict:
+        """Each task's reference, by task name: an exported input `<task>_desired` for the tasks
+        in `exported`, else a source inside — the scenario's waypoints as a TrajectorySource
+        [x_d, ẋ_d, ẍ_d], or the task's fixed target as a ConstantVectorSource."""
+        out = {}
+        for i, tasks in enumerate(levels):
+            for j, task in enumerate(tasks):
+                if task.desired_size == 0 or task.name in exported:
+                    continue
+                config = configs[i][j] if configs is not None else None
+                if config is not None and config.waypoints:
+                    path = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+                        config.waypoint_times,
+                        np.asarray(config.waypoints, dtype=float).T,
+                        np.zeros(3),
+                        np.zeros(3),
+                    )
+                    source = TrajectorySource(path, 2, zero_derivatives_beyond_limits=True)
+                else:
+                    source = ConstantVectorSource(task.desired())
+                out[task.name] = self._add(f"{task.name}_desired", source).get_output_port()
+        return out
+
+    def _connect_desired(self, system, tasks) -> None:
+        """`system`'s `<task>_desired` inputs from the task's source, or from the diagram's input
+        of that name (several systems may read one exported input)."""
+        for task in tasks:
+            if task.desired_size == 0 or not system.HasInputPort(f"{task.name}_desired"):
+                continue
+            port = system.GetInputPort(f"{task.name}_desired")
+            if task.name in self._desired:
+                self._builder.Connect(self._desired[task.name], port)
+            elif task.name in self._exported:  # one exported input feeds every reader
+                self._builder.ConnectToSame(self._exported[task.name], port)
+            else:
+                self._builder.ExportInput(port, f"{task.name}_desired")
+                self._exported[task.name] = port
 
     def _connect_sensor(self, level_systems, levels, observer) -> None:
         """The F/T inputs: f_f to the force levels, J_fᵀ f_f (low-passed with
@@ -378,6 +442,7 @@ class PrioritizedController(Diagram):
             ),
         )
         builder.Connect(state, watchdog.GetInputPort("state_estimated"))
+        self._connect_desired(watchdog, watchdog.tasks)
         builder.Connect(
             systems["dynamics"].GetOutputPort("arm_dynamics"), watchdog.GetInputPort("arm_dynamics")
         )

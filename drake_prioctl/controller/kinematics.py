@@ -28,6 +28,8 @@ class TaskKinematics:
         R_WF: orientation of the task frame in world, a 3×3 matrix.
         J: task Jacobian J_i, (k, nv).
         bias: J̇_i q̇, (k,).
+        value: x itself, for a task whose value is not a frame's pose (a task of one's own,
+            e.g. a joint angle); None for the tasks on frames.
 
     Plain arrays rather than a RigidTransform: this is built several times per tick, and each
     call through the pydrake transform-times-point wrapper is slow next to the arithmetic.
@@ -37,6 +39,7 @@ class TaskKinematics:
     R_WF: np.ndarray  # (3, 3)
     J: np.ndarray  # (k, nv)
     bias: np.ndarray  # (k,)
+    value: np.ndarray | None = None
 
 
 class StackKinematics:
@@ -75,21 +78,25 @@ class StackKinematics:
         for i, level in enumerate(self.levels):
             row = []
             for task in level:
-                angular = task.kind == "orientation"
-                point = (0.0, 0.0, 0.0) if angular else tuple(float(p) for p in task.point)
-                key = (int(task.frame.index()), point)
+                query = task.frame_query()
+                if query is None:  # a task with its own kinematics: a group of its own
+                    key = ("own", id(task))
+                    groups[key] = {"frame": task, "point": None, "parts": {"own"}, "bias": set()}
+                    row.append((key, "own", None, np.arange(task.dim)))
+                    continue
+                frame, point, part, rows = query
+                point = tuple(float(p) for p in point)
+                key = (int(frame.index()), point)
                 if key[0] not in frames:
                     frames[key[0]] = len(self._frames)
-                    self._frames.append(task.frame)
+                    self._frames.append(frame)
                 g = groups.setdefault(
-                    key,
-                    {"frame": task.frame, "point": np.array(point), "parts": set(), "bias": set()},
+                    key, {"frame": frame, "point": np.array(point), "parts": set(), "bias": set()}
                 )
-                part = "angular" if angular else "translational"
                 g["parts"].add(part)
                 if i < bias_levels:
                     g["bias"].add(part)
-                row.append((key, part))
+                row.append((key, part, np.array(point), np.asarray(rows)))
             placed.append(row)
         # Each group's Jacobian block has rows [ω; v] when both are asked, else the one asked.
         self._groups, offset = [], {}
@@ -107,8 +114,7 @@ class StackKinematics:
         self._pieces, self._tasks = [], []
         for i, (level, row) in enumerate(zip(self.levels, placed, strict=True)):
             pieces, tasks, a = [], [], 0
-            for task, (key, part) in zip(level, row, strict=True):
-                own = np.arange(3) if part == "angular" else task.rows
+            for task, (key, part, point, own) in zip(level, row, strict=True):
                 group = keys.index(key)
                 rows = offset[key][part] + own
                 if pieces and pieces[-1][0] == group:
@@ -116,23 +122,27 @@ class StackKinematics:
                 else:
                     pieces.append((group, rows))
                 part_bias = part if i < bias_levels else None
-                off_origin = part == "translational" and bool(np.any(task.point != 0.0))
+                off_origin = part == "translational" and bool(np.any(point != 0.0))
                 own_rows = slice(a, a + task.dim) if len(level) > 1 else None  # None: all of J_i
-                axes = axis_selection(task.rows) if part == "translational" else None
-                tasks.append((task, own_rows, frames[key[0]], group, part_bias, off_origin, axes))
+                axes = axis_selection(own) if part == "translational" else None
+                pose = frames[key[0]] if part != "own" else None
+                tasks.append((task, own_rows, pose, group, part_bias, off_origin, axes, point))
                 a += task.dim
             self._pieces.append(tuple((g, self._rows(g, r)) for g, r in pieces))
             self._tasks.append(tasks)
 
     def _rows(self, group: int, rows: np.ndarray):
         """`rows` of a group's block as None (all of it), a slice (contiguous) or the array."""
-        size = 3 * len(self._groups[group][2])
+        frame, _, parts, _ = self._groups[group]
+        size = frame.dim if parts == ("own",) else 3 * len(parts)
         if rows.size == size and np.array_equal(rows, np.arange(size)):
             return None
         return axis_selection(rows)
 
     def _group_jacobian(self, plant: MultibodyPlant, context: Context, group) -> np.ndarray:
         frame, point, parts, _ = group
+        if parts == ("own",):  # `frame` is the task itself
+            return frame.jacobian(plant, context)
         w, kV = self._world, JacobianWrtVariable.kV
         if len(parts) == 2:
             return plant.CalcJacobianSpatialVelocity(context, kV, frame, point, w, w)
@@ -186,13 +196,18 @@ class StackKinematics:
         out = []
         for J, tasks in zip(jacobians, self._tasks, strict=True):
             level = []
-            for task, rows, pose, group, part, off_origin, axes in tasks:
+            for task, rows, pose, group, part, off_origin, axes, point in tasks:
+                J_task = J if rows is None else J[rows]
+                if pose is None:  # a task with its own kinematics
+                    own = task.kinematics(plant, context)
+                    bias = own.bias if part is not None else None
+                    level.append(dataclasses.replace(own, J=J_task, bias=bias))
+                    continue
                 R_WF, p_WF = poses[pose]
-                p_WP = R_WF @ task.point + p_WF if off_origin else p_WF  # P at the origin: p_WF
+                p_WP = R_WF @ point + p_WF if off_origin else p_WF  # P at the origin: p_WF
                 bias = biases[group][part] if part is not None else None
                 if part == "translational":
                     bias = bias[axes]
-                J_task = J if rows is None else J[rows]
                 level.append(TaskKinematics(p_WP=p_WP, R_WF=R_WF, J=J_task, bias=bias))
             out.append(tuple(level))
         return jacobians, tuple(out)

@@ -7,14 +7,16 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Selector, SelectorParams
 
-from drake_prioctl.controller.tasks import ForceTask, OrientationTask, PositionTask
+from drake_prioctl.controller.force_task import ForceTask
+from drake_prioctl.controller.tasks import OrientationTask, PositionTask
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import get_robot, make_model_plant
 from drake_prioctl.scenarios import Scenario, finite_array
 
 
-def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
-    """Raise a ConfigError if a position target lies beyond the arm's reach.
+def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str, target=None) -> None:
+    """Raise a ConfigError if a position target (`target`, by default the task's) lies beyond
+    the arm's reach.
 
     The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
     than at the stretched configuration q = 0; the target is checked on the controlled axes only.
@@ -24,11 +26,12 @@ def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> 
     shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
     shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
     reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
-    distance = np.linalg.norm((task.target - shoulder)[task.rows])
+    target = task.target if target is None else np.asarray(target, dtype=float)
+    distance = np.linalg.norm((target - shoulder)[task.rows])
     if distance > reach:
         raise ConfigError(
-            f"{field}.target",
-            [float(x) for x in task.target],
+            field if target is not task.target else f"{field}.target",
+            [float(x) for x in target],
             f"a point within reach on axes {task.axes!r}: {distance:.3f} m from the shoulder "
             f"at {np.round(shoulder, 4).tolist()}, farther than the {reach:.3f} m the point "
             "can reach",
@@ -65,6 +68,7 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
             common = dict(
                 plant=plant, name=cfg.name, frame=cfg.frame, kp=cfg.kp, kd=cfg.kd, field=field
             )
+            moving = dict(feedforward=cfg.feedforward)
             if cfg.kind == "force":
                 tasks.append(
                     ForceTask(
@@ -81,12 +85,18 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
                 )
             elif cfg.kind == "position":
                 probe = PositionTask(axes=cfg.axes, point=cfg.point, **common)
-                if cfg.target:
+                if cfg.waypoints:  # a moving target: the path's first point stands for it
+                    target = finite_array(f"{field}.waypoints[0]", cfg.waypoints[0], 3)
+                elif cfg.target:
                     target = finite_array(f"{field}.target", cfg.target, 3)
                 else:
                     target = probe.frame.CalcPoseInWorld(context) @ probe.point
-                task = PositionTask(axes=cfg.axes, point=cfg.point, target=target, **common)
+                task = PositionTask(
+                    axes=cfg.axes, point=cfg.point, target=target, **common, **moving
+                )
                 check_reach(plant, scenario, task, field)
+                for k, point in enumerate(cfg.waypoints[1:], start=1):
+                    check_reach(plant, scenario, task, f"{field}.waypoints[{k}]", point)
                 tasks.append(task)
             else:
                 probe = OrientationTask(target=np.eye(3), **common)
@@ -95,7 +105,7 @@ def make_tasks(plant: MultibodyPlant, scenario: Scenario) -> list[list]:
                     target = RollPitchYaw(rpy).ToRotationMatrix().matrix()
                 else:
                     target = probe.frame.CalcPoseInWorld(context).rotation().matrix()
-                tasks.append(OrientationTask(target=target, **common))
+                tasks.append(OrientationTask(target=target, **common, **moving))
         levels.append(tasks)
     return levels
 
@@ -162,7 +172,7 @@ def null_space_limits(plant: MultibodyPlant, s: Scenario):
 
 
 def has_force(tasks) -> bool:
-    return any(t.kind == "force" for t in tasks)
+    return any(t.uses_force for t in tasks)
 
 
 def state_input(builder: DiagramBuilder, plant: MultibodyPlant) -> OutputPort:

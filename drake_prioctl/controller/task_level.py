@@ -25,6 +25,7 @@ from pydrake.systems.framework import Context, LeafSystem
 from drake_prioctl.controller.hierarchy_system import HierarchySnapshot
 from drake_prioctl.controller.level_inertia import protect_levels
 from drake_prioctl.controller.limiter import within
+from drake_prioctl.controller.tasks import TaskInputs
 
 
 def bounded(command: np.ndarray, limit: float) -> np.ndarray:
@@ -52,12 +53,17 @@ def saturated_command(
     return command_toward(kp / kd, kd, error, xdot, max_velocity, max_acceleration)
 
 
-def command_toward(ratio, kd, error, xdot, max_velocity: float, max_acceleration: float):
-    """`saturated_command` with its ratio kp/kd given (a level computes it once)."""
+def command_toward(
+    ratio, kd, error, xdot, max_velocity: float, max_acceleration: float, feedforward=None
+):
+    """`saturated_command` with its ratio kp/kd given (a level computes it once); with
+    `feedforward` = (ẋ_d, ẍ_d) of a moving reference, kd (v_d + ẋ_d − ẋ) + ẍ_d, bounded."""
     v_d = ratio * error
     if max_velocity > 0.0:
         v_d = bounded(v_d, max_velocity)
-    return bounded(kd * (v_d - xdot), max_acceleration)
+    if feedforward is None:
+        return bounded(kd * (v_d - xdot), max_acceleration)
+    return bounded(kd * (v_d + feedforward[0] - xdot) + feedforward[1], max_acceleration)
 
 
 def lost_rank_command(level, command: np.ndarray) -> np.ndarray:
@@ -80,9 +86,11 @@ class TaskLevelController(LeafSystem):
     """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r + f_f,i] (eqs 19, 23–25).
 
     ẍ_c,i stacks the command of each task of the level (eq 23 force, eq 24 position, eq 25
-    orientation). With `compensate`, the observer term −Λ̄_i⁻¹ J̄_i^#ᵀ r of eqs 23–25 is added;
-    since J̄_i^#ᵀ = Λ̄_i J̄_i M⁻¹ the torque term is −J̄_iᵀ Λ̄_i J̄_i M⁻¹ r. Without it the level
-    runs the same gains and ignores r (the paper's comparison, Figs 7–8).
+    orientation, or a task of the user's: `tasks.Task`), each from its `{name}_desired` input
+    (the task reference: target, velocity, acceleration) when it has one. With `compensate`,
+    the observer term −Λ̄_i⁻¹ J̄_i^#ᵀ r of eqs 23–25 is added; since J̄_i^#ᵀ = Λ̄_i J̄_i M⁻¹ the
+    torque term is −J̄_iᵀ Λ̄_i J̄_i M⁻¹ r. Without it the level runs the same gains and ignores r
+    (the paper's comparison, Figs 7–8).
 
     A level with force tasks (hybrid force/position in one level, Case I) also reads the measured
     tool force: f_f,i holds it on the force rows (the J̄_fᵀ f_f of eq 19, which cancels the
@@ -97,6 +105,8 @@ class TaskLevelController(LeafSystem):
         - hierarchy
         - external_generalized_force_estimated
         - force_measured (levels with a force task only)
+        - <task>_desired (one per task with a reference; unconnected: its own target), and
+          those of the levels above (`above`)
         output_ports:
         - generalized_force_commanded
         - task_error
@@ -121,6 +131,9 @@ class TaskLevelController(LeafSystem):
             (Orientation tasks are not slowed. The level's σ is measured with each task's rows
             normalised, `prioritize(blocks=...)`, so a level mixing rad and m rows is not
             slowed by its units.)
+        above: the task lists of the levels above, whose references this level reads: a lower
+            level's feed-forward is its reference less what the desired motion of the levels
+            above brings about (`carried`), so a target moving with them is not pushed twice.
         torque_limit, torque_share: with the effort limits τ_max (nv,) [Nm] (None: no bound),
             the level's torque is scaled down as a whole to within `headroom`(τ_max,
             torque_share, C q̇ − τ_g): its share of what gravity and Coriolis leave. Scaling keeps
@@ -144,6 +157,7 @@ class TaskLevelController(LeafSystem):
         torque_share: float = 1.0,
         slow_sigma: float = 0.0,
         slowest: float = 0.2,
+        above=(),
     ):
         super().__init__()
         self._slow_sigma = float(slow_sigma)
@@ -163,15 +177,16 @@ class TaskLevelController(LeafSystem):
         self._h = float(time_step)
         self.compensate = self._compensate
         self.tasks = self._tasks
-        self._force_tasks = [i for i, t in enumerate(self._tasks) if t.kind == "force"]
+        self._force_tasks = [i for i, t in enumerate(self._tasks) if t.uses_force]
+        self._state_tasks = [i for i, t in enumerate(self._tasks) if t.state_size > 0]
         # Per task, what its command needs, fixed at construction: (task, its rows of the level,
         # None or (kp/kd, kd, v_max, a_max, slowed) of `saturated_command`).
         self._plan = []
         for task, rows in zip(self._tasks, self._slices, strict=True):
-            bounds = self._bounds.get(task.kind, (0.0, 0.0))
+            bounds = self._bounds.get(task.limits, (0.0, 0.0))
             saturated = None
-            if task.kind != "force" and bounds != (0.0, 0.0):
-                saturated = (task.kp / task.kd, task.kd, *bounds, task.kind == "position")
+            if bounds != (0.0, 0.0):
+                saturated = (task.kp / task.kd, task.kd, *bounds, task.limits == "position")
             self._plan.append((task, rows, saturated))
         self._single = len(self._tasks) == 1
         self._hierarchy_input = self.DeclareAbstractInputPort("hierarchy", AbstractValue.Make(None))
@@ -181,16 +196,38 @@ class TaskLevelController(LeafSystem):
         hierarchy_ticket = self.input_port_ticket(self._hierarchy_input.get_index())
         torque_prerequisites = {hierarchy_ticket}
         error_prerequisites = {hierarchy_ticket}
+        self._desired = []
+        for task in self._tasks:
+            port = None
+            if task.desired_size > 0:
+                port = self.DeclareVectorInputPort(f"{task.name}_desired", task.desired_size)
+                ticket = self.input_port_ticket(port.get_index())
+                torque_prerequisites.add(ticket)
+                error_prerequisites.add(ticket)
+            self._desired.append(port)
+        # The references of the levels above, whose desired motion carries this level's tasks.
+        self._above = []
+        for tasks_above in above if self._level > 0 else ():
+            ports = []
+            for task in tasks_above:
+                port = None
+                if task.desired_size > 0:
+                    port = self.DeclareVectorInputPort(f"{task.name}_desired", task.desired_size)
+                    torque_prerequisites.add(self.input_port_ticket(port.get_index()))
+                ports.append(port)
+            self._above.append((tuple(tasks_above), ports))
         self._force_input = None
         self._integral = None
         if self._force_tasks:
             self._force_input = self.DeclareVectorInputPort("force_measured", 3)
             force_ticket = self.input_port_ticket(self._force_input.get_index())
-            size = sum(self._tasks[i].dim for i in self._force_tasks)
+            torque_prerequisites.add(force_ticket)
+            error_prerequisites.add(force_ticket)
+        if self._state_tasks:
+            size = sum(self._tasks[i].state_size for i in self._state_tasks)
             self._integral = self.DeclareDiscreteState(size)
             self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
-            torque_prerequisites |= {force_ticket, self.discrete_state_ticket(self._integral)}
-            error_prerequisites.add(force_ticket)
+            torque_prerequisites.add(self.discrete_state_ticket(self._integral))
         if self._compensate:
             torque_prerequisites.add(self.input_port_ticket(self._residual_input.get_index()))
         self.DeclareVectorOutputPort(
@@ -207,46 +244,100 @@ class TaskLevelController(LeafSystem):
         )
 
     def _integrals(self, integral: np.ndarray | None) -> dict[int, np.ndarray]:
-        """The force integral of each force task, by task index."""
+        """The discrete state of each task that keeps one (the force integral), by task index."""
         out, start = {}, 0
-        for i in self._force_tasks:
-            d = self._tasks[i].dim
+        for i in self._state_tasks:
+            d = self._tasks[i].state_size
             out[i] = integral[start : start + d] if integral is not None else np.zeros(d)
             start += d
         return out
+
+    def inputs(self, force=None, integral=None, desired=None) -> list:
+        """Each task's `TaskInputs`: its desired vector (None: its own target), the force, its
+        state."""
+        states = self._integrals(integral) if self._state_tasks else {}
+        desired = desired if desired is not None else [None] * len(self._tasks)
+        return [TaskInputs(desired[i], force, states.get(i)) for i in range(len(self._tasks))]
+
+    def carried(self, snapshot: HierarchySnapshot, above_desired) -> tuple | None:
+        """(u_v, u_a) (nv,): the joint velocity and acceleration Σ_{j<i} J̄_j^# ẋ̄_d,j of the
+        desired motion of the levels above (each level's reference less what the ones above it
+        carry), or None when they hold still (every ẋ_d, ẍ_d above zero or absent)."""
+        moving, feedforward = False, []
+        for (tasks, _), values in zip(self._above, above_desired, strict=True):
+            level = []
+            for task, value in zip(tasks, values, strict=True):
+                ff = task.velocity_feedforward(TaskInputs(value)) if value is not None else None
+                if ff is None:
+                    ff = (np.zeros(task.dim), np.zeros(task.dim))
+                moving = moving or bool(np.any(ff[0]) or np.any(ff[1]))
+                level.append(ff)
+            feedforward.append(level)
+        if not moving:
+            return None
+        n = snapshot.dynamics.v.size
+        u_v, u_a = np.zeros(n), np.zeros(n)
+        for j, level in enumerate(feedforward):
+            kinematics = snapshot.kinematics[j]
+            v = np.concatenate(
+                [ff[0] - kin.J @ u_v for ff, kin in zip(level, kinematics, strict=True)]
+            )
+            a = np.concatenate(
+                [ff[1] - kin.J @ u_a for ff, kin in zip(level, kinematics, strict=True)]
+            )
+            pinv = snapshot.hierarchy.levels[j].Jbar_pinv
+            u_v, u_a = u_v + pinv @ v, u_a + pinv @ a
+        return u_v, u_a
+
+    def _desired_values(self, context: Context, ports=None) -> list:
+        """Each task's desired vector; None where the task has no input, or it is left
+        unconnected (the task's own target: the system is usable alone)."""
+        return [
+            port.Eval(context) if port is not None and port.HasValue(context) else None
+            for port in (self._desired if ports is None else ports)
+        ]
+
+    def _above_values(self, context: Context) -> list:
+        return [self._desired_values(context, ports) for _, ports in self._above]
 
     def command(
         self,
         snapshot: HierarchySnapshot,
         force: np.ndarray | None = None,
         integral: np.ndarray | None = None,
+        desired: list | None = None,
+        above_desired: list | None = None,
     ) -> np.ndarray:
         """ẍ_c,i of the level without the observer term, (n_i,).
 
-        `force` (3,) is the measured f_f and `integral` the stacked force integrals, both needed
-        only when the level has force tasks.
+        `force` (3,) is the measured f_f and `integral` the stacked task states (the force
+        integrals), both needed only when the level has force tasks; `desired` holds each
+        task's desired vector (None, or None for a task: its own target), `above_desired`
+        those of the levels above (for `carried`).
         """
         level = self._level
         kinematics = snapshot.kinematics[level]
         xdot_bar = snapshot.xdot_bar[level]
-        integrals = self._integrals(integral) if self._force_tasks else None
+        inputs = self.inputs(force, integral, desired)
+        carried = self.carried(snapshot, above_desired) if above_desired else None
+        if carried is not None:
+            for given, kin in zip(inputs, kinematics, strict=True):
+                given.carried = (kin.J @ carried[0], kin.J @ carried[1])
         slow = 1.0
         if self._slow_sigma > 0.0:  # near a singularity joint speeds grow as 1/σ: slow down
             sigma = snapshot.hierarchy.levels[level].sigma
             slow = min(1.0, max(sigma / self._slow_sigma, self._slowest))
         out = []
-        for i, ((task, rows, saturated), kin) in enumerate(
-            zip(self._plan, kinematics, strict=True)
-        ):
+        for (task, rows, saturated), kin, given in zip(self._plan, kinematics, inputs, strict=True):
             xd = xdot_bar if self._single else xdot_bar[rows]
-            if task.kind == "force":
-                out.append(task.command(kin, xd, force, integrals[i]))
-            elif saturated is not None:  # saturated_command, its kp/kd computed once
+            if saturated is not None:  # saturated_command, its kp/kd computed once
                 ratio, kd, v_max, a_max, slowed = saturated
                 v_max = v_max * slow if slowed else v_max
-                out.append(command_toward(ratio, kd, task.error(kin), xd, v_max, a_max))
+                error = task.error(kin, given)
+                feedforward = task.velocity_feedforward(given)
+                out.append(command_toward(ratio, kd, error, xd, v_max, a_max, feedforward))
             else:
-                out.append(task.command(kin, xd))
+                out.append(task.command(kin, xd, given))
         command = out[0] if self._single else np.concatenate(out)
         level = snapshot.hierarchy.levels[level]
         if self._level > 0 and level.singular_damping is not None:
@@ -259,10 +350,13 @@ class TaskLevelController(LeafSystem):
         r: np.ndarray | None,
         force: np.ndarray | None = None,
         integral: np.ndarray | None = None,
+        desired: list | None = None,
+        above_desired: list | None = None,
     ) -> np.ndarray:
         """The level's joint-torque contribution, (nv,)."""
         level = snapshot.hierarchy.levels[self._level]
-        f = level.Lambda @ (self.command(snapshot, force, integral) - snapshot.bias[self._level])
+        command = self.command(snapshot, force, integral, desired, above_desired)
+        f = level.Lambda @ (command - snapshot.bias[self._level])
         if self._compensate and r is not None:
             f -= level.Lambda @ (level.Jbar_Minv @ r)
         for i in self._force_tasks:
@@ -277,31 +371,36 @@ class TaskLevelController(LeafSystem):
         return within(tau, snapshot.headroom(self._torque_limit, self._torque_share))
 
     def _force(self, context: Context):
-        if self._force_input is None:
-            return None, None
-        integral = context.get_discrete_state(self._integral).get_value()
-        return self._force_input.Eval(context), integral
+        force = None if self._force_input is None else self._force_input.Eval(context)
+        if self._integral is None:
+            return force, None
+        return force, context.get_discrete_state(self._integral).get_value()
 
     def _calc_torque(self, context: Context, output) -> None:
         snapshot = self._hierarchy_input.Eval(context)
         r = self._residual_input.Eval(context) if self._compensate else None
-        output.SetFromVector(self.torque(snapshot, r, *self._force(context)))
+        desired = self._desired_values(context)
+        above = self._above_values(context) if self._above else None
+        output.SetFromVector(self.torque(snapshot, r, *self._force(context), desired, above))
 
     def _calc_error(self, context: Context, output) -> None:
         snapshot = self._hierarchy_input.Eval(context)
         kinematics = snapshot.kinematics[self._level]
         force = self._force_input.Eval(context) if self._force_input is not None else None
+        inputs = self.inputs(force, None, self._desired_values(context))
         output.SetFromVector(
             np.concatenate(
                 [
-                    task.force_error(force) if task.kind == "force" else task.error(kin)
-                    for task, kin in zip(self._tasks, kinematics, strict=True)
+                    task.error(kin, given)
+                    for task, kin, given in zip(self._tasks, kinematics, inputs, strict=True)
                 ]
             )
         )
 
     def _update(self, context: Context, discrete_state) -> None:
         force, integral = self._force(context)
-        integrals = self._integrals(integral)
-        new = [self._tasks[i].integrate(integrals[i], force, self._h) for i in self._force_tasks]
+        inputs = self.inputs(force, integral, self._desired_values(context))
+        new = [
+            self._tasks[i].integrate(inputs[i].state, inputs[i], self._h) for i in self._state_tasks
+        ]
         discrete_state.set_value(self._integral, np.concatenate(new))

@@ -1,4 +1,5 @@
-"""Task kinds of the paper: force (eq 23), position (eq 24) and orientation (eq 25) tasks.
+"""The task protocol (`Task`), and the task kinds of the paper: force (eq 23), position (eq 24)
+and orientation (eq 25) tasks.
 
 A task maps a plant and a plant Context to its kinematics — value, Jacobian J_i and bias
 J̇_i q̇ — and maps those to the error and the command acceleration of its equation. Tasks never own
@@ -15,13 +16,12 @@ from pydrake.multibody.tree import Frame, JacobianWrtVariable, ModelInstanceInde
 from pydrake.systems.framework import Context
 
 from drake_prioctl.controller.kinematics import TaskKinematics, axis_selection
-from drake_prioctl.controller.level_inertia import singular_weights
 from drake_prioctl.errors import ConfigError
 
 _AXES = "xyz"
 
 
-def _positive_gains(field: str, value, k: int) -> np.ndarray:
+def positive_gains(field: str, value, k: int) -> np.ndarray:
     """A gain given as a scalar or k values, all finite and > 0, as a (k,) array."""
     arr = np.atleast_1d(np.asarray(value, dtype=float))
     if arr.size == 1:
@@ -33,7 +33,7 @@ def _positive_gains(field: str, value, k: int) -> np.ndarray:
     return arr
 
 
-def _vector(field: str, value, k: int) -> np.ndarray:
+def finite_vector(field: str, value, k: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (k,) or not np.all(np.isfinite(arr)):
         raise ConfigError(field, list(np.atleast_1d(value)), f"{k} finite numbers")
@@ -56,11 +56,108 @@ def resolve_frame(plant: MultibodyPlant, field: str, name: str) -> Frame:
     raise ConfigError(field, name, f"a frame of the plant, one of {frame_names(plant)}")
 
 
-class PositionTask:
+class TaskInputs:
+    """What a task reads at one tick besides its kinematics.
+
+    Attributes:
+        desired: the vector on the task's `{name}_desired` input (its `desired_size` entries:
+            for the tasks here [x_d, ẋ_d, ẍ_d] of eq 24 and their like); None: the task's own
+            static target, as in a call from outside a diagram.
+        force: the measured tool force f_f in world (3,), for tasks with `uses_force`.
+        state: the task's discrete state (`state_size` entries), for tasks that keep one.
+        carried: on a lower level, (velocity, acceleration) of the task that the desired motion
+            of the levels above brings about, J Σ_{j<i} J̄_j^# ẋ̄_d,j and its like (`dim` each);
+            the task's feed-forward subtracts them (its reference in the level's projected
+            coordinates, eq 9). None on level 1 or when the levels above hold still.
+    """
+
+    __slots__ = ("desired", "force", "state", "carried")
+
+    def __init__(self, desired=None, force=None, state=None, carried=None):
+        self.desired = desired
+        self.force = force
+        self.state = state
+        self.carried = carried
+
+
+def carried_off(velocity, acceleration, carried):
+    """(ẋ_d, ẍ_d) less what the levels above carry (`TaskInputs.carried`)."""
+    if carried is None:
+        return velocity, acceleration
+    return velocity - carried[0], acceleration - carried[1]
+
+
+class Task:
+    """The protocol of a task, as the controller uses it; subclass it to write your own.
+
+    A task is `dim` rows x of the operational space with a Jacobian J (ẋ = J q̇) and a command
+    ẍ_c (the acceleration its level asks for, before the level's observer term). The level
+    controller calls, each tick, `error` and `command` with the `TaskKinematics` that
+    `kinematics` (or the shared `StackKinematics`) computed on the controller's plant context.
+
+    Required: `name`, `dim`, `units` (of the error: "m", "rad", "N" or your own) and
+    `kinematics`, `jacobian`, `error`, `command`. Optional, with these defaults:
+
+    - `desired_size` > 0 gives the task a `{name}_desired` input (the task reference, like
+      InverseDynamicsController's desired state) and `desired()` its value for a fixed target;
+    - `limits`: "position" or "orientation" bounds the task by the scenario's
+      `limits.task_velocity`… of that kind, through `kp`/`kd` (see `saturated_command`);
+    - `uses_force`: the task reads the measured tool force, and `measured(force)` is added to
+      its level's force (the J̄_fᵀ f_f of eq 19);
+    - `state_size` > 0: the level keeps that many numbers for the task, advanced by
+      `integrate` once per tick (the force integral of eq 23);
+    - `frame_query()`: (frame, point, "translational" | "angular", rows) when the task is rows of
+      a frame's Jacobian, so that `StackKinematics` can share one Drake query between the tasks
+      on one frame; None: the task computes its own kinematics.
+    """
+
+    name: str = ""
+    dim: int = 0
+    units: str = ""
+    desired_size = 0
+    limits: str | None = None
+    uses_force = False
+    state_size = 0
+    feedforward = True
+
+    def kinematics(self, plant: MultibodyPlant, context: Context) -> TaskKinematics:
+        raise NotImplementedError
+
+    def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
+        raise NotImplementedError
+
+    def error(self, kin: TaskKinematics, inputs: TaskInputs | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def command(
+        self, kin: TaskKinematics, xdot_bar: np.ndarray, inputs: TaskInputs | None = None
+    ) -> np.ndarray:
+        raise NotImplementedError
+
+    def desired(self) -> np.ndarray:
+        """The `{name}_desired` value that holds the task's own target."""
+        return np.zeros(self.desired_size)
+
+    def frame_query(self):
+        return None
+
+    def measured(self, force_W: np.ndarray) -> np.ndarray:
+        return np.zeros(self.dim)
+
+    def integrate(self, state: np.ndarray, inputs: TaskInputs, h: float) -> np.ndarray:
+        return state
+
+    def velocity_feedforward(self, inputs: TaskInputs | None):
+        """(ẋ_d, ẍ_d) on the task's rows from its desired input, or None (no feed-forward)."""
+        return None
+
+
+class PositionTask(Task):
     """Drive point P of `frame` to `target` along the selected world axes (eq 24).
 
-    ẍ_c = K_pp x̃ − K_pd ẋ̄ with x̃ = x_d − x, ẋ̄ = J̄_i q̇ the projected task velocity of the
-    level (eq 9); the observer term is the level's.
+    ẍ_c = ẍ_d + K_pd (ẋ_d − ẋ̄) + K_pp x̃ with x̃ = x_d − x, ẋ̄ = J̄_i q̇ the projected task
+    velocity of the level (eq 9); the observer term is the level's. Its desired input holds
+    [x_d, ẋ_d, ẍ_d] in world (9 values); a fixed `target` is x_d with ẋ_d = ẍ_d = 0.
 
     Args:
         plant: finalized MultibodyPlant holding `frame`.
@@ -72,10 +169,13 @@ class PositionTask:
         kp: stiffness per controlled axis [1/s^2].
         kd: damping per controlled axis [1/s].
         field: where the task came from, used to name the bad field in errors (default `name`).
+        feedforward: use ẋ_d and ẍ_d of the desired input (False: regulate to x_d only).
     """
 
     kind = "position"
     units = "m"
+    limits = "position"
+    desired_size = 9
 
     def __init__(
         self,
@@ -89,8 +189,10 @@ class PositionTask:
         kp=400.0,
         kd=40.0,
         field: str | None = None,
+        feedforward: bool = True,
     ):
         f = field or name
+        self.feedforward = bool(feedforward)
         if (
             not axes
             or any(a not in _AXES for a in axes)
@@ -100,14 +202,14 @@ class PositionTask:
             raise ConfigError(f"{f}.axes", axes, 'a non-empty ordered subset of "xyz"')
         self.name = name
         self.frame = resolve_frame(plant, f"{f}.frame", frame)
-        self.point = _vector(f"{f}.point", point, 3)
+        self.point = finite_vector(f"{f}.point", point, 3)
         self.axes = axes
         self.rows = np.array([_AXES.index(a) for a in axes])
         self._axes = axis_selection(self.rows)  # indexes like `rows`, cheaper
-        self.target = _vector(f"{f}.target", target, 3)
+        self.target = finite_vector(f"{f}.target", target, 3)
         self.dim = len(axes)
-        self.kp = _positive_gains(f"{f}.kp", kp, self.dim)
-        self.kd = _positive_gains(f"{f}.kd", kd, self.dim)
+        self.kp = positive_gains(f"{f}.kp", kp, self.dim)
+        self.kd = positive_gains(f"{f}.kd", kd, self.dim)
         self._world = plant.world_frame()
 
     def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
@@ -126,13 +228,33 @@ class PositionTask:
         )
         return TaskKinematics(p_WP, R_WF, self.jacobian(plant, context), a.reshape(-1)[self.rows])
 
-    def error(self, kin: TaskKinematics) -> np.ndarray:
-        """x̃ = x_d − x on the controlled axes, [m], (k,)."""
-        return (self.target - kin.p_WP)[self._axes]
+    def frame_query(self):
+        return (self.frame, self.point, "translational", self.rows)
 
-    def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
+    def desired(self) -> np.ndarray:
+        return np.concatenate([self.target, np.zeros(6)])
+
+    def error(self, kin: TaskKinematics, inputs: TaskInputs | None = None) -> np.ndarray:
+        """x̃ = x_d − x on the controlled axes, [m], (k,)."""
+        desired = None if inputs is None else inputs.desired
+        target = self.target if desired is None else desired[:3]
+        return (target - kin.p_WP)[self._axes]
+
+    def velocity_feedforward(self, inputs: TaskInputs | None):
+        if not self.feedforward or inputs is None or inputs.desired is None:
+            return None
+        d = inputs.desired
+        return carried_off(d[3:6][self._axes], d[6:9][self._axes], inputs.carried)
+
+    def command(
+        self, kin: TaskKinematics, xdot_bar: np.ndarray, inputs: TaskInputs | None = None
+    ) -> np.ndarray:
         """ẍ_c of eq 24 without the observer term, (k,)."""
-        return self.kp * self.error(kin) - self.kd * xdot_bar
+        feedforward = self.velocity_feedforward(inputs)
+        if feedforward is None:
+            return self.kp * self.error(kin, inputs) - self.kd * xdot_bar
+        v_d, a_d = feedforward
+        return self.kp * self.error(kin, inputs) + self.kd * (v_d - xdot_bar) + a_d
 
 
 def quaternion_error(R_WD: np.ndarray, R_WE: np.ndarray) -> tuple[float, np.ndarray]:
@@ -171,8 +293,11 @@ def quaternion_error(R_WD: np.ndarray, R_WE: np.ndarray) -> tuple[float, np.ndar
     return float(eta), R_WE @ eps
 
 
-class OrientationTask:
-    """Hold the attitude of `frame` at `target` (eq 25): ẍ_co = K_op ε_de − K_od ω̄_e.
+class OrientationTask(Task):
+    """Hold the attitude of `frame` at `target` (eq 25): ẍ_co = ω̇_d + K_od (ω_d − ω̄_e) + K_op ε_de.
+
+    Its desired input holds [R_WD row by row (9), ω_d (3), ω̇_d (3)] in world; a fixed `target`
+    is R_WD with ω_d = ω̇_d = 0.
 
     Args:
         plant: finalized MultibodyPlant holding `frame`.
@@ -182,11 +307,14 @@ class OrientationTask:
         kp: stiffness per world axis [1/s^2] (acts on ε, ≈ half the angle).
         kd: damping per world axis [1/s].
         field: where the task came from, used to name the bad field in errors (default `name`).
+        feedforward: use ω_d and ω̇_d of the desired input (False: regulate to R_WD only).
     """
 
     kind = "orientation"
     units = "rad"
     dim = 3
+    limits = "orientation"
+    desired_size = 15
 
     def __init__(
         self,
@@ -198,8 +326,10 @@ class OrientationTask:
         kp=400.0,
         kd=40.0,
         field: str | None = None,
+        feedforward: bool = True,
     ):
         f = field or name
+        self.feedforward = bool(feedforward)
         self.name = name
         self.frame = resolve_frame(plant, f"{f}.frame", frame)
         R = np.asarray(target, dtype=float)
@@ -211,8 +341,8 @@ class OrientationTask:
         ):
             raise ConfigError(f"{f}.target", R.tolist(), "a 3x3 rotation matrix")
         self.target = R
-        self.kp = _positive_gains(f"{f}.kp", kp, 3)
-        self.kd = _positive_gains(f"{f}.kd", kd, 3)
+        self.kp = positive_gains(f"{f}.kp", kp, 3)
+        self.kd = positive_gains(f"{f}.kd", kd, 3)
         self._world = plant.world_frame()
         self._origin = np.zeros(3)
 
@@ -235,149 +365,33 @@ class OrientationTask:
             a.rotational(),
         )
 
-    def quaternion(self, kin: TaskKinematics) -> tuple[float, np.ndarray]:
+    def frame_query(self):
+        return (self.frame, self._origin, "angular", np.arange(3))
+
+    def desired(self) -> np.ndarray:
+        return np.concatenate([self.target.reshape(-1), np.zeros(6)])
+
+    def quaternion(self, kin: TaskKinematics, inputs: TaskInputs | None = None):
         """(η, ε_de) of the current error, see `quaternion_error`."""
-        return quaternion_error(self.target, kin.R_WF)
+        desired = None if inputs is None else inputs.desired
+        R_WD = self.target if desired is None else desired[:9].reshape(3, 3)
+        return quaternion_error(R_WD, kin.R_WF)
 
-    def error(self, kin: TaskKinematics) -> np.ndarray:
+    def error(self, kin: TaskKinematics, inputs: TaskInputs | None = None) -> np.ndarray:
         """ε_de in world, (3,) — ≈ half the rotation angle times its axis."""
-        return self.quaternion(kin)[1]
+        return self.quaternion(kin, inputs)[1]
 
-    def command(self, kin: TaskKinematics, xdot_bar: np.ndarray) -> np.ndarray:
+    def velocity_feedforward(self, inputs: TaskInputs | None):
+        if not self.feedforward or inputs is None or inputs.desired is None:
+            return None
+        return carried_off(inputs.desired[9:12], inputs.desired[12:15], inputs.carried)
+
+    def command(
+        self, kin: TaskKinematics, xdot_bar: np.ndarray, inputs: TaskInputs | None = None
+    ) -> np.ndarray:
         """ẍ_co of eq 25 without the observer term, (3,)."""
-        return self.kp * self.error(kin) - self.kd * xdot_bar
-
-
-class ForceTask:
-    """Press point P of `frame` with force `target` along the selected world axes (eq 23).
-
-    ẍ_cf = K_fp f̃ + K_fi ∫f̃ − K_fd ẋ̄_f with f̃ = f_d − f_f, f_f the measured force the tool
-    exerts on the environment (docs/paper_readings.md: pressing down on a panel is f_z < 0). The
-    integral is the level controller's state; the observer term is the level's, and the level
-    adds the measured J̄_fᵀ f_f to the torque (eq 19).
-
-    Before contact f_f = 0, so f̃ = f_d and the tip accelerates toward the surface until the
-    damping holds it at the approach speed |K_fp f_d| / K_fd. Anti-windup: the integral runs only
-    in contact (|f_f| above `contact_threshold` along the axes) and its contribution K_fi ∫f̃ is
-    clamped to ±`integral_limit`, so it neither winds up during the approach nor after a lift-off.
-
-    Args:
-        plant: finalized MultibodyPlant holding `frame`.
-        name: label used in logs and metrics.
-        frame: frame carrying the contact point, normally "tool_tip".
-        point: P in `frame` [m].
-        axes: world axes under force control, an ordered subset of "xyz".
-        target: f_d in world [N] (3 values; only `axes` are used).
-        kp: K_fp per axis [m/s^2/N].
-        ki: K_fi per axis [m/s^2/(N s)].
-        kd: K_fd per axis [1/s], during the approach.
-        integral_limit: bound on |K_fi ∫f̃| per axis [m/s^2].
-        contact_threshold: |f_f| above which the tool is in contact [N].
-        kd_contact: K_fd per axis in contact [1/s]; None or empty: `kd`. A contact-transition
-            gain schedule: a light damping sets the approach speed |K_fp f_d| / K_fd, a heavier
-            one damps the force loop once the tool touches (docs/force_and_contact.md). The
-            damping moves from `kd` to `kd_contact` smoothly as |f_f| rises from the contact
-            threshold to |f_d| (`contact_weight`), not in one tick: a step in K_fd at the
-            approach speed would step the torque past the rate limit of `limits:`.
-        integral_band: integrate only while |f̃| is within this band [N] (conditional
-            integration: the integral does not wind up while the force first rises); 0: always.
-        field: where the task came from, used to name the bad field in errors (default `name`).
-    """
-
-    kind = "force"
-    units = "N"
-
-    def __init__(
-        self,
-        *,
-        plant: MultibodyPlant,
-        name: str,
-        frame: str,
-        point=(0.0, 0.0, 0.0),
-        axes: str = "z",
-        target=(0.0, 0.0, -5.0),
-        kp=0.2,
-        ki=1.0,
-        kd=30.0,
-        integral_limit: float = 2.0,
-        contact_threshold: float = 0.2,
-        kd_contact=None,
-        integral_band: float = 0.0,
-        field: str | None = None,
-    ):
-        f = field or name
-        self._position = PositionTask(
-            plant=plant, name=name, frame=frame, point=point, axes=axes, field=f
-        )
-        self.name = name
-        self.frame = self._position.frame
-        self.point = self._position.point
-        self.axes = axes
-        self.rows = self._position.rows
-        self.dim = self._position.dim
-        self.target = _vector(f"{f}.target", target, 3)
-        self.kp = _positive_gains(f"{f}.kp", kp, self.dim)
-        self.ki = np.atleast_1d(np.asarray(ki, dtype=float))
-        if self.ki.size == 1:
-            self.ki = np.full(self.dim, float(self.ki[0]))
-        if self.ki.shape != (self.dim,) or not np.all(np.isfinite(self.ki)) or np.any(self.ki < 0):
-            raise ConfigError(f"{f}.ki", ki, f"a number >= 0 or {self.dim} of them")
-        self.kd = _positive_gains(f"{f}.kd", kd, self.dim)
-        empty = kd_contact is None or np.size(kd_contact) == 0
-        self.kd_contact = (
-            self.kd if empty else _positive_gains(f"{f}.kd_contact", kd_contact, self.dim)
-        )
-        if not (np.isfinite(integral_band) and integral_band >= 0):
-            raise ConfigError(f"{f}.integral_band", integral_band, "a force >= 0 [N] (0: off)")
-        self.integral_band = float(integral_band)
-        if not (np.isfinite(integral_limit) and integral_limit >= 0):
-            raise ConfigError(f"{f}.integral_limit", integral_limit, "a number >= 0 [m/s^2]")
-        if not (np.isfinite(contact_threshold) and contact_threshold > 0):
-            raise ConfigError(f"{f}.contact_threshold", contact_threshold, "a positive force [N]")
-        self.integral_limit = float(integral_limit)
-        self.contact_threshold = float(contact_threshold)
-        # |∫f̃| bound per axis so that |K_fi ∫f̃| ≤ integral_limit (no integral where K_fi = 0).
-        self._bound = np.array(
-            [self.integral_limit / k if k > 0 else 0.0 for k in self.ki], dtype=float
-        )
-
-    def jacobian(self, plant: MultibodyPlant, context: Context) -> np.ndarray:
-        """J_f, (k, nv): rows of the translational Jacobian of P in world."""
-        return self._position.jacobian(plant, context)
-
-    def kinematics(self, plant: MultibodyPlant, context: Context) -> TaskKinematics:
-        return self._position.kinematics(plant, context)
-
-    def measured(self, force_W: np.ndarray) -> np.ndarray:
-        """f_f on the controlled axes, (k,)."""
-        return np.asarray(force_W)[self.rows]
-
-    def force_error(self, force_W: np.ndarray) -> np.ndarray:
-        """f̃ = f_d − f_f on the controlled axes [N], (k,)."""
-        return self.target[self.rows] - self.measured(force_W)
-
-    def in_contact(self, force_W: np.ndarray) -> bool:
-        return bool(np.linalg.norm(self.measured(force_W)) > self.contact_threshold)
-
-    def integrate(self, integral: np.ndarray, force_W: np.ndarray, h: float) -> np.ndarray:
-        """∫f̃ after one step of h, with the anti-windup rules above."""
-        if not self.in_contact(force_W):
-            return integral
-        error = self.force_error(force_W)
-        if self.integral_band > 0 and np.linalg.norm(error) > self.integral_band:
-            return integral
-        new = integral + h * error
-        return np.minimum(np.maximum(new, -self._bound), self._bound)
-
-    def contact_weight(self, force_W: np.ndarray) -> float:
-        """0 off contact, 1 from |f_f| = |f_d| on, a C¹ smoothstep between the contact threshold
-        and |f_d|: how far K_fd has moved from `kd` to `kd_contact`."""
-        f = float(np.linalg.norm(self.measured(force_W)))
-        top = max(float(np.linalg.norm(self.target[self.rows])), 2.0 * self.contact_threshold)
-        return float(singular_weights(f, top, self.contact_threshold))  # the same C¹ smoothstep
-
-    def command(self, kin: TaskKinematics, xdot_bar: np.ndarray, force_W, integral) -> np.ndarray:
-        """ẍ_cf of eq 23 without the observer term, (k,); K_fd blends from `kd` to `kd_contact`
-        with `contact_weight`."""
-        kd = self.kd + self.contact_weight(force_W) * (self.kd_contact - self.kd)
-        return self.kp * self.force_error(force_W) + self.ki * integral - kd * xdot_bar
+        feedforward = self.velocity_feedforward(inputs)
+        if feedforward is None:
+            return self.kp * self.error(kin, inputs) - self.kd * xdot_bar
+        w_d, dw_d = feedforward
+        return self.kp * self.error(kin, inputs) + self.kd * (w_d - xdot_bar) + dw_d

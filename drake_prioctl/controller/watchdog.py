@@ -35,6 +35,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from drake_prioctl.controller.tasks import TaskInputs
+
 #: The reasons of a fault, as reported in `loop_fault_estimated`.
 REASONS = {1.0: "sustained_limiting", 2.0: "joint_velocity", 3.0: "task_error"}
 LIMITING, VELOCITY, TASK_ERROR = 1.0, 2.0, 3.0
@@ -125,6 +127,7 @@ class LoopWatchdog(LeafSystem):
         - arm_dynamics
         - command_limited_estimated
         - task_weight_commanded
+        - <task>_desired (one per watched task with a reference)
         output_ports:
         - loop_fault_estimated
 
@@ -159,6 +162,8 @@ class LoopWatchdog(LeafSystem):
         self._v_max = np.asarray(velocity_limits, dtype=float).copy()
         n = self._v_max.size
         self._tasks = [(k, task) for k, task in enumerate(tasks) if task.units in ("m", "rad")]
+        #: The tasks watched; each with a reference reads it on its own `<task>_desired` input.
+        self.tasks = [task for _, task in self._tasks]
         self._h = float(time_step)
         self._args = dict(
             limited_time=float(limited_time),
@@ -170,6 +175,11 @@ class LoopWatchdog(LeafSystem):
         self._dynamics = self.DeclareAbstractInputPort("arm_dynamics", AbstractValue.Make(None))
         self._limited = self.DeclareVectorInputPort("command_limited_estimated", 1)
         self._weight = self.DeclareVectorInputPort("task_weight_commanded", 1)
+        self._desired = {
+            k: self.DeclareVectorInputPort(f"{task.name}_desired", task.desired_size)
+            for k, task in self._tasks
+            if task.desired_size > 0
+        }
         self._memory = self.DeclareDiscreteState(initial_memory())
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
         self.DeclareVectorOutputPort(
@@ -185,8 +195,12 @@ class LoopWatchdog(LeafSystem):
     def _error(self, context: Context) -> float:
         """The norm of level 1's position and orientation errors at the new state."""
         kinematics = self._dynamics.Eval(context).task_kinematics[0]
-        errors = [task.error(kinematics[k]) for k, task in self._tasks]
+        errors = [task.error(kinematics[k], self._inputs(context, k)) for k, task in self._tasks]
         return float(np.linalg.norm(np.concatenate(errors))) if errors else 0.0
+
+    def _inputs(self, context: Context, k: int) -> TaskInputs | None:
+        port = self._desired.get(k)
+        return TaskInputs(desired=port.Eval(context)) if port and port.HasValue(context) else None
 
     def _slow(self, x: np.ndarray) -> bool:
         """Every joint within its share of the velocity limit."""
