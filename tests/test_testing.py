@@ -70,11 +70,10 @@ def test_the_example_passes_and_a_broken_gain_fails_with_its_peak(tmp_path):
     assert "run folder:" in out and "drake_prioctl run folders" in out
 
 
-def test_the_readme_shows_the_example_file():
-    """The README's "Test your own set-up" block is examples/test_my_setup.py, as shipped."""
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("## Test your own set-up\n", 1)[1].split("\n## ", 1)[0]
-    (block,) = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+def test_the_docs_show_the_example_file():
+    """docs/testing.md shows examples/test_my_setup.py whole, as shipped."""
+    page = (ROOT / "docs" / "testing.md").read_text()
+    (block,) = re.findall(r"```python\n(.*?)```", page, flags=re.S)
     assert block == EXAMPLE.read_text()
 
 
