@@ -77,10 +77,11 @@ def test_level_command_is_saturated_command_of_each_task_bit_for_bit(lwr, v_max)
             assert np.array_equal(got, np.concatenate(want))
 
 
-def test_records_built_per_tick_are_frozen_dataclasses_with_every_field(lwr):
-    """The ArmDynamics, TaskKinematics, Levels and HierarchySnapshot a tick builds (shared by
-    every reader of the cached port) are frozen instances of their dataclass, holding exactly
-    its fields."""
+def test_records_built_per_tick_are_their_dataclass_with_every_field(lwr):
+    """The ArmDynamics, TaskKinematics, Levels and HierarchySnapshot a tick builds with
+    `fast.records.record` (no generated __init__) are instances of their dataclass holding
+    exactly its fields, equal to what the constructor builds from the same values, and still
+    frozen."""
     position = PositionTask(plant=lwr, name="p", frame="lwr_7_link", target=[0.3, 0.1, 0.6])
     wrist = PositionTask(plant=lwr, name="w", frame="lwr_4_link", axes="y", target=[0, 0.1, 0])
     snap = next(_snapshots(lwr, [[position], [wrist]], count=1))

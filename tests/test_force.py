@@ -111,7 +111,7 @@ def test_force_level_ports():
         *[f"{name}_desired" for name in names],
         "force_measured",
     ]
-    assert level2.num_input_ports() == 2 + len(level2.tasks) + len(level1.tasks)
+    assert level2.num_input_ports() == 2 + len(level2.tasks)  # level 1 holds still: no input
     assert "ft_sensor" in built.systems
 
 

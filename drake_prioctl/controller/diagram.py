@@ -157,6 +157,13 @@ class PrioritizedController(Diagram):
             ),
         )
         residual = observer.get_output_port()
+        # The tasks whose reference can move: a trajectory, or an input of the diagram's.
+        self._moving = {
+            task.name
+            for i, tasks in enumerate(levels)
+            for j, task in enumerate(tasks)
+            if task.name in desired_inputs or (configs is not None and configs[i][j].waypoints)
+        }
         level_systems = []
         for i, tasks in enumerate(levels):
             level = self._add(
@@ -172,6 +179,7 @@ class PrioritizedController(Diagram):
                     **share,
                     slow_sigma=5.0 * s.hierarchy.singular_start,
                     above=levels[:i],
+                    moving_above=self._moving,
                 ),
             )
             builder.Connect(residual, level.GetInputPort("external_generalized_force_estimated"))

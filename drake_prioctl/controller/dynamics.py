@@ -9,6 +9,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, LeafSystem
 
 from drake_prioctl.controller.kinematics import StackKinematics
+from drake_prioctl.fast.records import record
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +110,8 @@ def compute_arm_dynamics(
         else:
             M_dot = dots[0] if with_M_dot else None
             jacobian_dots = stack.levels_of(dots[1:]) if derive_J else None
-    return ArmDynamics(
+    return record(  # ArmDynamics(...), built faster
+        ArmDynamics,
         q=q,
         v=v,
         M=M,

@@ -55,7 +55,7 @@ class ForceTask(Task):
     kind = "force"
     units = "N"
     uses_force = True
-    desired_size = 3  # f_d in world
+    desired_size = target_size = 3  # f_d in world
 
     def __init__(
         self,

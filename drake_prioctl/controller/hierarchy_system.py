@@ -15,6 +15,7 @@ from drake_prioctl.controller.kinematics import StackKinematics, TaskKinematics
 from drake_prioctl.controller.limiter import headroom
 from drake_prioctl.controller.stack import FixedStack
 from drake_prioctl.errors import ConfigError, HierarchyError
+from drake_prioctl.fast.records import record
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,7 +227,8 @@ class TaskHierarchy(LeafSystem):
         for level in hierarchy.levels[1:-1]:
             bias.append(level.Jbar_dot @ v)
         xdot_bar = tuple([level.Jbar @ v for level in hierarchy.levels[:-1]])
-        return HierarchySnapshot(
+        return record(  # HierarchySnapshot(...), built faster
+            HierarchySnapshot,
             dynamics=dynamics,
             hierarchy=hierarchy,
             kinematics=kinematics,

@@ -10,6 +10,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Context
 
+from drake_prioctl.fast.records import record
+
 
 def axis_selection(rows: np.ndarray):
     """`rows` (world axes, increasing) as an index of the same entries: a slice when they are
@@ -208,6 +210,8 @@ class StackKinematics:
                 bias = biases[group][part] if part is not None else None
                 if part == "translational":
                     bias = bias[axes]
-                level.append(TaskKinematics(p_WP=p_WP, R_WF=R_WF, J=J_task, bias=bias))
+                level.append(  # TaskKinematics(...), built faster
+                    record(TaskKinematics, p_WP=p_WP, R_WF=R_WF, J=J_task, bias=bias, value=None)
+                )
             out.append(tuple(level))
         return jacobians, tuple(out)

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from drake_prioctl.controller.bases import check_columns
 from drake_prioctl.controller.hierarchy import Hierarchy, Level, prioritize
 from drake_prioctl.fast import hierarchy_kernel as kernel
+from drake_prioctl.fast.records import record
 
 
 def _kernel_setup(n: int, dims: Sequence[int], options: dict):
@@ -83,6 +84,20 @@ class FixedStack:
         return prioritize(M, jacobians, M_dot=M_dot, jacobian_dots=jacobian_dots, **self._options)
 
 
+def _level(Jbar, Jbar_pinv, Lambda, Jbar_dot, Jbar_Minv, sigma) -> Level:
+    """`Level(...)` as a `record`: a tick builds one per level."""
+    return record(
+        Level,
+        Jbar=Jbar,
+        Jbar_pinv=Jbar_pinv,
+        Lambda=Lambda,
+        Jbar_dot=Jbar_dot,
+        Jbar_Minv=Jbar_Minv,
+        sigma=sigma,
+        singular_damping=None,
+    )
+
+
 def unpack(plan, buf, Js, Jds, with_dots) -> Hierarchy:
     """The `Hierarchy` held by the kernel's buffer: views into it, level 1 sharing J_1 and J̇_1."""
     tasks, zs, null, minv = plan.views
@@ -95,14 +110,19 @@ def unpack(plan, buf, Js, Jds, with_dots) -> Hierarchy:
         else:
             jbar = Js[0]
             jbar_dot = Jds[0] if with_dots else None
+        sigma = float(buf[sig])
         levels.append(
-            Level(
-                jbar, view(buf, Jpinv), view(buf, Lam), jbar_dot, view(buf, JMinv), float(buf[sig])
-            )
+            _level(jbar, view(buf, Jpinv), view(buf, Lam), jbar_dot, view(buf, JMinv), sigma)
         )
     Zs = tuple(view(buf, z) for z in zs)
     S, W, dS, WZ = null
-    levels.append(
-        Level(view(buf, S), Zs[-1].T, view(buf, W), view(buf, dS) if dS else None, view(buf, WZ))
+    dS = view(buf, dS) if dS else None
+    levels.append(_level(view(buf, S), Zs[-1].T, view(buf, W), dS, view(buf, WZ), 1.0))
+    return record(
+        Hierarchy,
+        levels=tuple(levels),
+        Z=Zs,
+        columns=plan.columns,
+        M_inv=view(buf, minv),
+        method="ott",
     )
-    return Hierarchy(tuple(levels), Zs, plan.columns, view(buf, minv), "ott")

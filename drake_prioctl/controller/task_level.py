@@ -82,6 +82,19 @@ def lost_rank_command(level, command: np.ndarray) -> np.ndarray:
     return B2 @ (B2 @ command)
 
 
+def desired_value(port, context: Context):
+    """The value on a `<task>_desired` input, or None when there is none or it is unconnected
+    (asked only then: a connected input is the usual case, and HasValue costs a call per tick)."""
+    if port is None:
+        return None
+    try:
+        return port.Eval(context)
+    except RuntimeError:
+        if port.HasValue(context):
+            raise
+        return None
+
+
 class TaskLevelController(LeafSystem):
     """Level i of the hierarchy: J̄_iᵀ [Λ̄_i (ẍ_c,i − J̄̇_i q̇) − J̄_i^#ᵀ r + f_f,i] (eqs 19, 23–25).
 
@@ -134,6 +147,9 @@ class TaskLevelController(LeafSystem):
         above: the task lists of the levels above, whose references this level reads: a lower
             level's feed-forward is its reference less what the desired motion of the levels
             above brings about (`carried`), so a target moving with them is not pushed twice.
+        moving_above: the names of the tasks, of this level and above, whose reference can move
+            (None: all); the others are read as at rest (no feed-forward), and the ones above
+            have no input here.
         torque_limit, torque_share: with the effort limits τ_max (nv,) [Nm] (None: no bound),
             the level's torque is scaled down as a whole to within `headroom`(τ_max,
             torque_share, C q̇ − τ_g): its share of what gravity and Coriolis leave. Scaling keeps
@@ -158,6 +174,7 @@ class TaskLevelController(LeafSystem):
         slow_sigma: float = 0.0,
         slowest: float = 0.2,
         above=(),
+        moving_above=None,
     ):
         super().__init__()
         self._slow_sigma = float(slow_sigma)
@@ -196,6 +213,7 @@ class TaskLevelController(LeafSystem):
         hierarchy_ticket = self.input_port_ticket(self._hierarchy_input.get_index())
         torque_prerequisites = {hierarchy_ticket}
         error_prerequisites = {hierarchy_ticket}
+        self._moving = [moving_above is None or t.name in moving_above for t in self._tasks]
         self._desired = []
         for task in self._tasks:
             port = None
@@ -211,11 +229,13 @@ class TaskLevelController(LeafSystem):
             ports = []
             for task in tasks_above:
                 port = None
-                if task.desired_size > 0:
+                if task.desired_size > 0 and (moving_above is None or task.name in moving_above):
                     port = self.DeclareVectorInputPort(f"{task.name}_desired", task.desired_size)
                     torque_prerequisites.add(self.input_port_ticket(port.get_index()))
                 ports.append(port)
             self._above.append((tuple(tasks_above), ports))
+        if not any(port for _, ports in self._above for port in ports):
+            self._above = []  # nothing above can move: no reading, no `carried`
         self._force_input = None
         self._integral = None
         if self._force_tasks:
@@ -257,12 +277,22 @@ class TaskLevelController(LeafSystem):
         state."""
         states = self._integrals(integral) if self._state_tasks else {}
         desired = desired if desired is not None else [None] * len(self._tasks)
-        return [TaskInputs(desired[i], force, states.get(i)) for i in range(len(self._tasks))]
+        moving = self._moving
+        return [
+            TaskInputs(desired[i], force, states.get(i), None, moving[i])
+            for i in range(len(self._tasks))
+        ]
 
     def carried(self, snapshot: HierarchySnapshot, above_desired) -> tuple | None:
         """(u_v, u_a) (nv,): the joint velocity and acceleration Σ_{j<i} J̄_j^# ẋ̄_d,j of the
         desired motion of the levels above (each level's reference less what the ones above it
         carry), or None when they hold still (every ẋ_d, ẍ_d above zero or absent)."""
+        if not any(
+            value is not None and value[task.target_size :].any()
+            for (tasks, _), values in zip(self._above, above_desired, strict=True)
+            for task, value in zip(tasks, values, strict=True)
+        ):
+            return None  # the levels above hold still
         moving, feedforward = False, []
         for (tasks, _), values in zip(self._above, above_desired, strict=True):
             level = []
@@ -293,8 +323,7 @@ class TaskLevelController(LeafSystem):
         """Each task's desired vector; None where the task has no input, or it is left
         unconnected (the task's own target: the system is usable alone)."""
         return [
-            port.Eval(context) if port is not None and port.HasValue(context) else None
-            for port in (self._desired if ports is None else ports)
+            desired_value(port, context) for port in (self._desired if ports is None else ports)
         ]
 
     def _above_values(self, context: Context) -> list:

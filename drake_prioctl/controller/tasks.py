@@ -69,15 +69,18 @@ class TaskInputs:
             of the levels above brings about, J Σ_{j<i} J̄_j^# ẋ̄_d,j and its like (`dim` each);
             the task's feed-forward subtracts them (its reference in the level's projected
             coordinates, eq 9). None on level 1 or when the levels above hold still.
+        moving: False when `desired` is known to hold still (a fixed target's constant
+            source): the task then skips its feed-forward terms, which are zero.
     """
 
-    __slots__ = ("desired", "force", "state", "carried")
+    __slots__ = ("desired", "force", "state", "carried", "moving")
 
-    def __init__(self, desired=None, force=None, state=None, carried=None):
+    def __init__(self, desired=None, force=None, state=None, carried=None, moving=True):
         self.desired = desired
         self.force = force
         self.state = state
         self.carried = carried
+        self.moving = moving
 
 
 def carried_off(velocity, acceleration, carried):
@@ -100,6 +103,7 @@ class Task:
 
     - `desired_size` > 0 gives the task a `{name}_desired` input (the task reference, like
       InverseDynamicsController's desired state) and `desired()` its value for a fixed target;
+      its first `target_size` entries are the target, the rest its derivatives (zero: at rest);
     - `limits`: "position" or "orientation" bounds the task by the scenario's
       `limits.task_velocity`… of that kind, through `kp`/`kd` (see `saturated_command`);
     - `uses_force`: the task reads the measured tool force, and `measured(force)` is added to
@@ -115,6 +119,7 @@ class Task:
     dim: int = 0
     units: str = ""
     desired_size = 0
+    target_size = 0
     limits: str | None = None
     uses_force = False
     state_size = 0
@@ -176,6 +181,7 @@ class PositionTask(Task):
     units = "m"
     limits = "position"
     desired_size = 9
+    target_size = 3
 
     def __init__(
         self,
@@ -242,6 +248,8 @@ class PositionTask(Task):
 
     def velocity_feedforward(self, inputs: TaskInputs | None):
         if not self.feedforward or inputs is None or inputs.desired is None:
+            return None
+        if not inputs.moving and inputs.carried is None:  # at rest: eq 24 as regulation
             return None
         d = inputs.desired
         return carried_off(d[3:6][self._axes], d[6:9][self._axes], inputs.carried)
@@ -315,6 +323,7 @@ class OrientationTask(Task):
     dim = 3
     limits = "orientation"
     desired_size = 15
+    target_size = 9
 
     def __init__(
         self,
@@ -384,7 +393,10 @@ class OrientationTask(Task):
     def velocity_feedforward(self, inputs: TaskInputs | None):
         if not self.feedforward or inputs is None or inputs.desired is None:
             return None
-        return carried_off(inputs.desired[9:12], inputs.desired[12:15], inputs.carried)
+        if not inputs.moving and inputs.carried is None:  # at rest: eq 25 as regulation
+            return None
+        d = inputs.desired
+        return carried_off(d[9:12], d[12:15], inputs.carried)
 
     def command(
         self, kin: TaskKinematics, xdot_bar: np.ndarray, inputs: TaskInputs | None = None

@@ -35,6 +35,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from drake_prioctl.controller.task_level import desired_value
 from drake_prioctl.controller.tasks import TaskInputs
 
 #: The reasons of a fault, as reported in `loop_fault_estimated`.
@@ -199,8 +200,8 @@ class LoopWatchdog(LeafSystem):
         return float(np.linalg.norm(np.concatenate(errors))) if errors else 0.0
 
     def _inputs(self, context: Context, k: int) -> TaskInputs | None:
-        port = self._desired.get(k)
-        return TaskInputs(desired=port.Eval(context)) if port and port.HasValue(context) else None
+        value = desired_value(self._desired.get(k), context)
+        return None if value is None else TaskInputs(desired=value)
 
     def _slow(self, x: np.ndarray) -> bool:
         """Every joint within its share of the velocity limit."""
