@@ -5,6 +5,18 @@ class PrioctlError(Exception):
     """Base class of every error this package raises on purpose."""
 
 
+def plain(value):
+    """`value` with numpy scalars and arrays turned into plain Python numbers and lists, so a
+    message shows 0.0, not np.float64(0.0)."""
+    if isinstance(value, dict):
+        return {plain(k): plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(plain(v) for v in value)
+    if hasattr(value, "tolist") and hasattr(value, "dtype"):  # numpy array or scalar
+        return plain(value.tolist())
+    return value
+
+
 class ConfigError(PrioctlError, ValueError):
     """A scenario or constructor argument is invalid.
 
@@ -18,7 +30,8 @@ class ConfigError(PrioctlError, ValueError):
         self.expected = expected
         self.where = where
         prefix = f"{where}: " if where else ""
-        super().__init__(" ".join(f"{prefix}{field}: got {value!r}, expected {expected}".split()))
+        shown = plain(value)
+        super().__init__(" ".join(f"{prefix}{field}: got {shown!r}, expected {expected}".split()))
 
 
 class HierarchyError(PrioctlError, ValueError):

@@ -312,7 +312,15 @@ def load_scenario(name_or_path: str) -> Scenario:
             )
     if not path.is_file():
         raise ConfigError("scenario", str(name_or_path), "an existing .yaml file")
-    check_yaml(path.read_text(), Scenario, source=str(path))
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"scenario file {path}",
+            f"bytes that are not UTF-8 text (at byte {e.start})",
+            "a YAML text file",
+        ) from e
+    check_yaml(text, Scenario, source=str(path))
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except Exception as e:  # what check_yaml does not catch: yaml_load_typed's own message
