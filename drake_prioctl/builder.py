@@ -20,6 +20,7 @@ from drake_prioctl.controller.setup import (
     check_reach,
     effort_limits,
     make_tasks,
+    model_and_tasks,
 )
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.scenarios import Scenario, resolved
@@ -151,7 +152,12 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     s = resolved(scenario)
     builder = DiagramBuilder()
     station = builder.AddSystem(SimulatedRobot(scenario=s))
-    controller = builder.AddSystem(make_controller(s))
+    # The checks that need the scene or the tasks come before the controller is built: it
+    # compiles its kernels (seconds, on a cold cache), and bad input is told at once.
+    check_initial_contact(station, s)
+    model_plant, levels = model_and_tasks(s)
+    check_force_directions(s, model_plant, levels)
+    controller = builder.AddSystem(make_controller(s, model_plant))
     ports = {
         name: station.GetOutputPort(name) for name in ROBOT_PORTS if station.HasOutputPort(name)
     }
@@ -164,10 +170,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
         systems.update(add_visualization(builder, station, meshcat))
     diagram = builder.Build()
     diagram.set_name(s.name or "scenario")
-    built = BuiltScenario(s, diagram, station.plant, station, controller, systems, meshcat)
-    check_initial_contact(built)
-    check_force_directions(built)
-    return built
+    return BuiltScenario(s, diagram, station.plant, station, controller, systems, meshcat)
 
 
 #: The systems that hold commands on their way to the motors (and the observer's copy of them).
@@ -197,13 +200,12 @@ def start_command_lines(built: BuiltScenario, root_context) -> None:
         context.SetDiscreteState(0, np.tile(first, size // first.size))
 
 
-def check_initial_contact(built: BuiltScenario) -> None:
+def check_initial_contact(station: SimulatedRobot, s: Scenario) -> None:
     """Raise a ConfigError if an environment body intersects the robot or tool at q_initial."""
-    s = built.scenario
     if not s.environment:
         return
-    plant, scene_graph = built.plant, built.station.scene_graph
-    context = built.diagram.CreateDefaultContext()
+    plant, scene_graph = station.plant, station.scene_graph
+    context = station.CreateDefaultContext()
     plant.SetPositions(plant.GetMyMutableContextFromRoot(context), s.q_initial)
     query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
     inspector = query.inspector()
@@ -224,17 +226,16 @@ def check_initial_contact(built: BuiltScenario) -> None:
             )
 
 
-def check_force_directions(built: BuiltScenario) -> None:
+def check_force_directions(s: Scenario, plant: MultibodyPlant, levels) -> None:
     """Raise a ConfigError if a force target points away from the surface it should press.
 
     The surface is the environment box nearest to the contact point at q_initial; pressing means
     the tool's force on it points from the tip into the box (f_d · d > 0, d toward the box).
+    `plant` is the controller's model and `levels` its task objects (`model_and_tasks`).
     """
-    s = built.scenario
-    plant = built.controller.model_plant  # the tasks' frames are the model's
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, s.q_initial)
-    for k, tasks in enumerate(built.controller.tasks):
+    for k, tasks in enumerate(levels):
         for j, task in enumerate(tasks):
             if task.kind != "force":
                 continue
