@@ -87,6 +87,10 @@ def scenario_folder(name: str, robot: str | None, assignments: list[str]) -> Pat
 def _run_one(scenario, out: Path, compensate, args, controller: str | None = None):
     from drake_prioctl.run import simulate
 
+    if getattr(args, "unchecked", False):
+        from drake_prioctl.check.command import warn_unchecked
+
+        warn_unchecked(scenario)
     progress = Progress()
     try:
         metrics, log = simulate(
@@ -98,6 +102,7 @@ def _run_one(scenario, out: Path, compensate, args, controller: str | None = Non
             live=args.meshcat,
             progress=progress,
             overrides=args.set,
+            unchecked=getattr(args, "unchecked", False),
         )
     finally:
         progress.close()
@@ -246,6 +251,12 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    from drake_prioctl.check.command import print_check
+
+    return print_check(_scenario_from_args(args))
+
+
 def cmd_list(args) -> int:
     from drake_prioctl.scenarios import load_scenario, scenario_names
 
@@ -383,6 +394,11 @@ def main(argv: list[str] | None = None) -> int:
             action="store_true",
             help="with --meshcat, exit when the run ends (default: serve until Ctrl-C)",
         )
+        p.add_argument(
+            "--unchecked",
+            action="store_true",
+            help="simulate even if the pre-flight check fails (experiments; says what fails)",
+        )
 
     run = sub.add_parser("run", help="simulate a scenario: metrics, log, figures, replay.html")
     scenario_args(run)
@@ -409,6 +425,11 @@ def main(argv: list[str] | None = None) -> int:
         "--workers", type=int, help="LocalCluster worker processes (default: one per core)"
     )
     sweep.set_defaults(func=cmd_sweep)
+    check = sub.add_parser("check", help="pre-flight check: the sampled loops and the set-up")
+    check.add_argument("scenario", help="a shipped scenario (see `list`) or a scenario .yaml file")
+    check.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
+    check.add_argument("--robot", help="check it on another robot the scenario maps")
+    check.set_defaults(func=cmd_check)
     listing = sub.add_parser("list", help="the shipped scenarios")
     listing.set_defaults(func=cmd_list)
     diagram = sub.add_parser("diagram", help="write diagrams/<scenario>.dot (and .svg)")
@@ -440,8 +461,9 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
-    except PrioctlError as e:
-        print(f"drake-prioctl: error: {e}", file=sys.stderr)
+    except PrioctlError as e:  # a failed pre-flight check has one line per failing field
+        for line in getattr(e, "lines", None) or [str(e)]:
+            print(f"drake-prioctl: error: {line}", file=sys.stderr)
         return 2
     except (KeyboardInterrupt, SystemError) as e:  # Ctrl-C: the outputs written so far are kept
         if not caused_by_interrupt(e):  # a SystemError of its own, not a wrapped Ctrl-C

@@ -17,6 +17,7 @@ from pydrake.systems.framework import EventStatus
 
 from drake_prioctl.analysis.metrics import compute_metrics, priority_residuals
 from drake_prioctl.builder import BuiltScenario, build_scenario, start_command_lines
+from drake_prioctl.check import refuse_unchecked
 from drake_prioctl.errors import ConfigError, SimulationDiverged, caused_by_interrupt
 from drake_prioctl.scenarios import Scenario, resolved
 
@@ -233,6 +234,7 @@ def simulate(
     live: bool = False,
     progress=None,
     overrides: Sequence[str] = (),
+    unchecked: bool = False,
 ) -> tuple[dict, dict[str, np.ndarray]]:
     """Run `scenario`; return (metrics, log) and write metrics.json, log.npz and scenario.yaml
     (the resolved scenario as run) to `out_dir`.
@@ -246,6 +248,8 @@ def simulate(
     `progress`, if given, is called with (simulated time, duration, wall seconds) about ten
     times a simulated second.
     `overrides` (the `--set` assignments that made `scenario`) are recorded in metrics.json.
+    The prioritized controller's scenario must first pass the pre-flight check
+    (`drake_prioctl.check`, CheckFailed otherwise); `unchecked` skips it, for experiments.
 
     On Ctrl-C the run ends after the step under way (a second Ctrl-C ends it at once); the
     outputs of the part simulated so far are written, with "interrupted": true in metrics.json,
@@ -259,6 +263,8 @@ def simulate(
     if controller is not None:
         s.controller = controller
     s = resolved(s)
+    if not unchecked and s.controller == "prioritized":
+        refuse_unchecked(s)  # unstable or unsafe loops are refused before anything is built
     out = prepare_output(out_dir)
     record = out is not None and replay
     meshcat = _start_meshcat if (record or live) else None

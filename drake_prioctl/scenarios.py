@@ -39,10 +39,6 @@ CONTROLLERS = ("prioritized", "osc", "osc_strict", "impedance", "joint_pd_id")
 MAX_DURATION = 600.0  # [s]
 MIN_TIME_STEP = 1e-4  # [s]
 MAX_TIME_STEP = 0.01  # [s]
-MAX_FORCE_KP = 10.0  # [m/s^2/N]
-MAX_FORCE_KI = 1e4  # [m/s^2/(N s)]
-MAX_STIFFNESS = 1e4  # [Nm/rad]
-MAX_DAMPING = 1e3  # [Nm s/rad]
 MAX_PUSH_FORCE = 1000.0  # [N]
 
 
@@ -433,31 +429,13 @@ def _check_task_names(s: Scenario) -> None:
             first[task.name] = field
 
 
-def _bounded(field: str, values, high: float, why: str) -> None:
-    values = np.atleast_1d(np.asarray(values, dtype=float))
-    if np.any(np.abs(values) > high):
-        raise ConfigError(field, [float(v) for v in values], f"values of at most {high:g} {why}")
-
-
 def _check_magnitudes(s: Scenario) -> None:
-    """Refuse gains and forces far beyond what the sampled loop or a person can produce.
+    """Refuse pushes beyond what a person produces.
 
-    The position and orientation loops are sampled at h = time_step: beyond kp = 1/h^2 and
-    kd = 2/h one step overshoots (|1 - kd h| > 1), whatever the arm. The other bounds are orders
-    of magnitude above the shipped values, so that only typing errors are refused.
+    Gains have no fixed bound here: what the sampled loop can take depends on its period,
+    delay, velocity estimate and observer, and the pre-flight check (`drake_prioctl.check`)
+    computes it for each loop before a run.
     """
-    h = s.time_step
-    for i, level in enumerate(s.levels):
-        for j, task in enumerate(level.tasks):
-            field = f"levels[{i}].tasks[{j}]"
-            if task.kind == "force":
-                _bounded(f"{field}.kp", task.kp, MAX_FORCE_KP, "[m/s^2/N] (0.2 already rings)")
-                _bounded(f"{field}.ki", task.ki, MAX_FORCE_KI, "[m/s^2/(N s)]")
-            else:
-                _bounded(f"{field}.kp", task.kp, 1.0 / h**2, f"[1/s^2] (1/time_step^2, h = {h:g})")
-            _bounded(f"{field}.kd", task.kd, 2.0 / h, f"[1/s] (2/time_step, h = {h:g})")
-    _bounded("nullspace.stiffness", s.nullspace.stiffness, MAX_STIFFNESS, "[Nm/rad]")
-    _bounded("nullspace.damping", s.nullspace.damping, MAX_DAMPING, "[Nm s/rad]")
     for k, push in enumerate(s.pushes):
         force = np.asarray(push.force, dtype=float)
         if force.shape == (3,) and not np.linalg.norm(force) <= MAX_PUSH_FORCE:
