@@ -77,20 +77,21 @@ class _Blocks:
             start += size
         self.size = start
 
-    def split(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        return {name: state[s] for name, s in self.slices.items()}
+    def split(self, states: np.ndarray) -> dict[str, np.ndarray]:
+        return {name: states[s] for name, s in self.slices.items()}
 
-    def join(self, blocks: dict[str, np.ndarray]) -> np.ndarray:
-        out = np.zeros(self.size)
+    def join(self, blocks: dict[str, np.ndarray], columns: int) -> np.ndarray:
+        out = np.zeros((self.size, columns))
         for name, s in self.slices.items():
             out[s] = blocks[name]
         return out
 
 
 def _matrix(blocks: _Blocks, step: Callable[[dict], dict]) -> np.ndarray:
-    """The matrix of the linear map `step` on the state of `blocks`."""
-    eye = np.eye(blocks.size)
-    return np.column_stack([blocks.join(step(blocks.split(e))) for e in eye])
+    """The matrix of the linear map `step` on the state of `blocks`: `step` is written for one
+    state, each block (m,), and applied here to all the unit vectors at once, each block
+    (m, size) — the arithmetic is the same column by column."""
+    return blocks.join(step(blocks.split(np.eye(blocks.size))), blocks.size)
 
 
 def _observer(K: float, h: float, trapezoidal: bool, I, r, momentum, known):
@@ -301,7 +302,7 @@ def boundary(
     for _ in range(iterations):
         mid = lo * np.sqrt(hi / lo)  # the geometric mean, without under- or overflow
         lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-        if hi / lo < 1.0 + 1e-9:
+        if hi / lo < 1.0 + 1e-7:  # far finer than the 3 digits the report shows
             break
     return float(lo)
 
