@@ -97,8 +97,9 @@ def _radius(A) -> float:
     return spectrum(A).radius
 
 
-def second_order_item(section, name, what, field, gains, kp, kd, samp, why) -> Item:
-    """A position or orientation task's loop (kp already per unit error: K_op/2 for ε)."""
+def second_order_item(section, name, what, field, gains, kp, kd, samp, why) -> list[Item]:
+    """A position or orientation task's loop (kp already per unit error: K_op/2 for ε): its
+    item, and a second one for kd when only a smaller kp and kd together are stable."""
     cont = second_order(kp, kd)
     sp = spectrum(second_order_loop(kp, kd, samp))
     item = Item(
@@ -114,26 +115,46 @@ def second_order_item(section, name, what, field, gains, kp, kd, samp, why) -> I
     scale = gains[0] / kp  # the field's kp per unit of the loop's (2 for an orientation)
     b_kp = boundary(lambda g: _radius(second_order_loop(g, kd, samp)), kp)
     item.bound = f"kp < {_fmt(b_kp * scale)}" if b_kp else "any kp"
+    item.limit = b_kp * scale if b_kp else None
     if sp.stable and cont.hurwitz:
-        return item
-    item.status = "FAIL"
+        return [item]
+    item.status, item.field, item.value = "FAIL", f"{field}.kp", gains[1]
+    outside = f"has a pole outside the unit circle (|z| = {sp.radius:.4g})"
     if b_kp is not None and b_kp < kp:
-        item.field, item.value = f"{field}.kp", gains[1]
         item.expected = (
             f"at most {_fmt(b_kp * scale)} [1/s^2]: beyond it the sampled loop ({why}, kd = "
-            f"{kd:g}) has a pole outside the unit circle (|z| = {sp.radius:.4g})"
+            f"{kd:g}) {outside}"
         )
         item.passing = _with(gains[1], gains[2], significant(0.9 * b_kp * scale))
-        return item
+        return [item]
     b_kd = boundary(lambda g: _radius(second_order_loop(kp, g, samp)), kd)
-    item.field, item.value = f"{field}.kd", gains[3]
-    item.expected = f"a damping with which the sampled loop ({why}, kp = {kp * scale:g}) is stable"
-    if b_kd is not None:
-        item.expected = f"at most {_fmt(b_kd)} [1/s]: above it the sampled loop ({why}, kp = "
-        item.expected += f"{kp * scale:g}) has a pole outside the unit circle"
+    if b_kd is not None and b_kd < kd:
+        item.field, item.value = f"{field}.kd", gains[3]
+        item.expected = (
+            f"at most {_fmt(b_kd)} [1/s]: above it the sampled loop ({why}, kp = "
+            f"{kp * scale:g}) {outside}"
+        )
         item.passing = _with(gains[3], gains[2], significant(0.9 * b_kd))
-    item.bound = f"kd < {_fmt(b_kd)}" if b_kd else "no stable kd"
-    return item
+        item.bound = f"kd < {_fmt(b_kd)}"
+        return [item]
+    # Neither alone: scale the loop's bandwidth, kp by c² and kd by c (the same ζ).
+    c = boundary(lambda g: _radius(second_order_loop(g * g * kp, g * kd, samp)), 1.0)
+    if c is None:
+        item.expected = f"gains with which the sampled loop ({why}) is stable: none found"
+        return [item]
+    c *= 0.9
+    kp_ok, kd_ok = significant(c * c * kp * scale), significant(c * kd)
+    item.bound = f"kp < {_fmt(c * c * kp * scale / 0.81)} with kd < {_fmt(c * kd / 0.9)}"
+    item.expected = (
+        f"at most {_fmt(kp_ok)} [1/s^2] with kd at most {_fmt(kd_ok)}: no kp alone or kd alone "
+        f"makes the sampled loop ({why}) stable; at this ζ the bandwidth must come down"
+    )
+    item.passing = _with(gains[1], gains[2], kp_ok)
+    kd_item = Item(section, name, what, status="FAIL", field=f"{field}.kd", value=gains[3])
+    kd_item.expected = f"at most {_fmt(kd_ok)} [1/s] with kp at most {_fmt(kp_ok)} (above)"
+    kd_item.passing = _with(gains[3], gains[2], kd_ok)
+    kd_item.bound = item.bound
+    return [item, kd_item]
 
 
 def task_items(arm: Arm, samp: Sampling, why: str) -> list[Item]:
@@ -150,7 +171,7 @@ def task_items(arm: Arm, samp: Sampling, why: str) -> list[Item]:
             for pair in sorted({(a, b) for a, b in zip(kp, kd, strict=True)}):
                 axes = [k for k in range(task.dim) if (kp[k], kd[k]) == pair]
                 what = "eq 25, ε ≈ θ/2" if half < 1 else f"eq 24, {task.axes}"
-                item = second_order_item(
+                found = second_order_item(
                     f"level {i + 1}",
                     task.name,
                     what,
@@ -161,9 +182,10 @@ def task_items(arm: Arm, samp: Sampling, why: str) -> list[Item]:
                     samp,
                     why,
                 )
-                if worst is None or (item.status, item.radius) > (worst.status, worst.radius):
-                    worst = item
-            items.append(worst)
+                key = (found[0].status == "FAIL", found[0].radius)
+                if worst is None or key > (worst[0].status == "FAIL", worst[0].radius):
+                    worst = found
+            items += worst
     return items
 
 
@@ -254,6 +276,7 @@ def _compliant(section, name, field, kd_field, cfg, kp, ki, kd, k_e, mass, samp,
         damping=sp.damping,
         bound=f"K_fd > {_fmt(ki / kp)}" if ki > 0 else "",
         omega=routh.modes.omega_max,
+        limit=ki / kp if ki > 0 else None,
     )
     if not routh.hurwitz:  # Routh–Hurwitz, with no contact damping (its worst case)
         item.status, item.field = "FAIL", kd_field
@@ -286,6 +309,7 @@ def _held(section, name, field, cfg, kp, ki, kd, mass, samp, why):
         margin=sp.margin,
         damping=sp.damping,
         bound=f"K_fp < {_fmt(b)}" if b else "any K_fp",
+        limit=b,
     )
     if not sp.stable:
         item.status, item.field, item.value = "FAIL", f"{field}.kp", cfg.kp
@@ -434,6 +458,7 @@ def _impedance(section, what, prefix, Kp, Kd, stiffness, damping, samp, why) -> 
         margin=sp.margin,
         damping=sp.damping,
         bound=f"stiffness < {_fmt(g * top)}" if g else "any stiffness",
+        limit=g * top if g else None,
     )
     if sp.stable and cont.hurwitz:
         return item

@@ -34,6 +34,7 @@ class Item:
         field: the scenario field a FAIL names; value: its value; expected: the bound and why;
         passing: a value of the field that passes.
         omega: the continuous loop's fastest natural frequency [rad/s] (0: none).
+        limit: the boundary of the gain `bound` names, in the field's units (None: none).
     """
 
     section: str
@@ -50,6 +51,7 @@ class Item:
     expected: str = ""
     passing: object = None
     omega: float = 0.0
+    limit: float | None = None
 
     def refusal(self) -> str:
         """The item's one line: field, value, bound and a value that would pass."""
