@@ -281,7 +281,10 @@ def test_a_loop_that_needs_more_torque_rate_than_the_limit_is_caught():
             "sensing.command_delay_ticks=2",
         ],
     )
-    metrics, log = simulate(s, duration=2.0, figures=False, replay=False)
+    # The pre-flight check refuses this loop: on the nominal model it is unstable (kp < 9.7e3
+    # at kd = 240 with two ticks); the twin's joint friction, which the check does not count,
+    # is what holds it without the rate limit. What is tested here is the watchdog.
+    metrics, log = simulate(s, duration=2.0, figures=False, replay=False, unchecked=True)
     events = metrics["safety"]["events"]
     assert [e["kind"] for e in events] == ["loop_fault"]
     error = np.linalg.norm(log["error_level_1"], axis=1)
