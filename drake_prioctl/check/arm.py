@@ -58,7 +58,8 @@ class Arm:
         self._world = self.plant.world_frame()
         self._blocks = [[t.dim for t in level] for level in self.levels]
 
-    def _set(self, q) -> None:
+    def set_configuration(self, q) -> None:
+        """Set the model's configuration (the context every query below reads) [rad]."""
         self.plant.SetPositions(self.context, np.asarray(q, dtype=float))
 
     def jacobians(self) -> list[np.ndarray]:
@@ -70,7 +71,7 @@ class Arm:
 
     def pose(self, label: str, q) -> Pose:
         """The model at `q`."""
-        self._set(q)
+        self.set_configuration(q)
         M = self.plant.CalcMassMatrix(self.context)
         Js = self.jacobians()
         h = self.scenario.hierarchy
@@ -109,7 +110,7 @@ class Arm:
         """How far a position target lies from the shoulder on the task's axes, as a fraction of
         the farthest the point can be (the stretched arm, q = 0): `setup.check_reach`'s
         measure, which refuses a fraction above 1."""
-        self._set(np.zeros(self.plant.num_positions()))
+        self.set_configuration(np.zeros(self.plant.num_positions()))
         links = get_robot(self.scenario.robot).links
         shoulder = self.plant.GetBodyByName(links[1]).body_frame()
         origin = shoulder.CalcPoseInWorld(self.context).translation()
@@ -133,7 +134,7 @@ class Arm:
         n = len(q)
         worst = ("", 0.0)
         for _ in range(iterations):
-            self._set(q)
+            self.set_configuration(q)
             step, N, worst = np.zeros(n), np.eye(n), ("", 0.0)
             for level in self.levels:
                 rows, errors = [], []
@@ -172,7 +173,7 @@ class Arm:
         """The force task's inertias at `pose` along its axes, (k, k) each: with the level's
         other rows controlled, (Λ̄⁻¹ restricted to the force rows)⁻¹ — the compliant contact's
         mass — and with the tip held in all directions, the tip inertia's force block."""
-        self._set(pose.q)
+        self.set_configuration(pose.q)
         start = sum(t.dim for t in self.levels[level][: self.levels[level].index(task)])
         rows = slice(start, start + task.dim)
         Lam = pose.hierarchy.levels[level].Lambda
@@ -184,7 +185,7 @@ class Arm:
         """At `pose`: g + Σ J_fᵀ f_d (eq 1 at rest, pressing with every force target), (n,),
         and each task level's own share of it, J̄_iᵀ f_d on its force rows (the position and
         orientation tasks hold with zero error and add nothing)."""
-        self._set(pose.q)
+        self.set_configuration(pose.q)
         total = pose.gravity.copy()
         per_level = []
         for i, level in enumerate(self.levels):

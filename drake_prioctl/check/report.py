@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 from drake_prioctl.errors import ConfigError, plain
 
 STATUSES = ("ok", "warn", "note", "FAIL")
@@ -111,3 +113,24 @@ def significant(x: float, digits: int = 3) -> float:
     if x == 0 or not math.isfinite(x):
         return float(x)
     return float(round(x, digits - 1 - int(math.floor(math.log10(abs(x))))))
+
+
+def fmt(x: float) -> str:
+    """A number as the report writes it: three significant digits."""
+    return f"{x:.3g}"
+
+
+def per_axis(values, k: int) -> np.ndarray:
+    """A gain as written (one value, or one per axis or joint) as k values."""
+    return np.broadcast_to(np.asarray(values, dtype=float).reshape(-1), (k,)).copy()
+
+
+def replaced(values, indices, new: float) -> list[float]:
+    """`values` (as written: one value or one per axis) with the entries `indices` set to
+    `new`; a single value stays a single value."""
+    out = [float(v) for v in values]
+    if len(out) == 1:
+        return [new]
+    for i in indices:
+        out[i] = new
+    return out

@@ -259,6 +259,11 @@ def spectrum(A: np.ndarray) -> Spectrum:
     return Spectrum(radius, 1.0 - radius, min(zeta) if zeta else 1.0, z)
 
 
+def radius(A: np.ndarray) -> float:
+    """The largest |z| of a loop's matrix (`spectrum`'s radius)."""
+    return spectrum(A).radius
+
+
 def _damping(z: complex) -> float:
     """ζ of the pole z: s = ln(z) (per tick), ζ = −Re s / |s|; 1 for z = 1 exactly."""
     s = np.log(complex(z))
