@@ -186,3 +186,16 @@ def test_scene_errors_come_before_the_controller_is_built(monkeypatch):
     s.environment[0].size = [0.3, 0.3, 0.3]
     with pytest.raises(ConfigError, match=r"environment\[0\]"):
         build_scenario(s)
+
+
+def test_dependent_tasks_are_refused():
+    """Two copies of one task in a level have no rank anywhere: the check names the level
+    (a singular start alone, leave_singular's, passes)."""
+    s = load_scenario("case3")
+    s.levels[0].tasks[0].axes = "xy"
+    twin = s.levels[0].tasks[0].__class__(**{**vars(s.levels[0].tasks[0]), "name": "again"})
+    s.levels[0].tasks.append(twin)
+    with pytest.raises(CheckFailed) as info:
+        refuse_unchecked(s)
+    assert info.value.report.failures[0].field == "levels[0]"
+    assert check_scenario(load_scenario("leave_singular")).passed

@@ -47,6 +47,22 @@ def setup_items(arm: Arm, poses: list[Pose], residual: tuple[str, float]) -> lis
                 field="" if low >= start else f"level {which}",
             )
         )
+    for i in range(len(arm.levels)):
+        if all(pose.sigma[i] < 1e-9 for pose in poses):  # dependent rows, not a singular pose
+            items.append(
+                Item(
+                    "set-up",
+                    f"level {i + 1}",
+                    "rank at every pose",
+                    continuous="rank-deficient",
+                    bound="> 0",
+                    status="FAIL",
+                    field=f"levels[{i}]",
+                    value=[t.name for t in arm.levels[i]],
+                    expected="tasks whose rows are independent of each other and of the levels "
+                    "above (this level has no rank at q_initial nor at the targets)",
+                )
+            )
     if len(poses) > 1 and residual[1] > 1e-4:
         items.append(
             Item(
