@@ -36,6 +36,7 @@ def sampling_of(s: Scenario) -> Sampling:
     """How the scenario's loops are sampled: its period, its command delay (with the jitter at
     its worst), what the controller reads and the observer's discretisation."""
     c = s.sensing
+    # What world.station.sensing_is_ideal decides (the check reads the data, not the world).
     measured = not (c.encoder_resolution == 0 and c.encoder_noise_std == 0 and c.velocity == "true")
     h = s.time_step
     differentiated = c.velocity == "differentiated"
