@@ -1,16 +1,16 @@
-"""The two robot models (KUKA LWR 4+ and KUKA LBR iiwa 14) and how to add them to a plant.
+"""The robot models, the tool and the controller's model plant.
 
-The SDF files live in ``<repo>/models`` next to a ``package.xml`` naming the package
-``drake_prioctl``, so ``package://drake_prioctl/<robot>.sdf`` resolves without network access. A
-wheel carries that folder as the package data ``drake_prioctl/robot_models`` (pyproject.toml maps
-it), found with importlib.resources; a checkout (``pip install -e .``) reads ``<repo>/models``.
-Both models leave their base link free; :func:`add_robot` welds it to the world.
+The robots are descriptions (`drake_prioctl.robots`): a shipped name — the two models written
+here, ``lwr4plus`` and ``iiwa14`` (SDF files in ``<repo>/models``, resolved as
+``package://drake_prioctl/<robot>.sdf`` without network; a wheel carries them as
+``drake_prioctl/robot_models``), and the third-party arms of the ``[arms]`` extra — or a path to
+a description .yaml or a .urdf/.sdf file. This module keeps the names the rest of the package
+imports: `get_robot`, `add_robot`, `make_parser`, `models_dir`, `ROBOTS`.
 """
 
+import collections.abc
 import dataclasses
-import importlib.resources
 import math
-import pathlib
 
 import numpy as np
 from pydrake.geometry import (
@@ -21,120 +21,42 @@ from pydrake.geometry import (
     Sphere,
 )
 from pydrake.math import RigidTransform
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import (
     FixedOffsetFrame,
-    ModelInstanceIndex,
     SpatialInertia,
     UnitInertia,
     WeldJoint,
 )
 
-from drake_prioctl.errors import ConfigError, PrioctlError
+from drake_prioctl.errors import ConfigError
+from drake_prioctl.robots.description import shipped_names
+from drake_prioctl.robots.loader import RobotModel, make_parser, models_dir
+from drake_prioctl.robots.resolve import add_robot, get_robot
+
+#: The models written here (models/*.sdf); `shipped_names()` lists every shipped description.
+WRITTEN_HERE = ("iiwa14", "lwr4plus")
 
 
-@dataclasses.dataclass(frozen=True)
-class RobotModel:
-    """Names of one robot's model file and frames."""
+class _Robots(collections.abc.Mapping):
+    """name → RobotModel of the models written here, resolved on first access."""
 
-    name: str  # "lwr4plus" | "iiwa14"
-    url: str  # "package://drake_prioctl/lwr4plus.sdf"
-    base_link: str
-    links: tuple[str, ...]  # moving links, from link 1 to link 7
-    joints: tuple[str, ...]  # the 7 revolute joints in order
-    flange_frame: str = "flange"
-    wrist_frame: str = "wrist"
+    def __getitem__(self, name: str) -> RobotModel:
+        if name not in WRITTEN_HERE:
+            raise KeyError(name)
+        return get_robot(name)
+
+    def __iter__(self):
+        return iter(WRITTEN_HERE)
+
+    def __len__(self) -> int:
+        return len(WRITTEN_HERE)
 
 
-ROBOTS: dict[str, RobotModel] = {
-    "lwr4plus": RobotModel(
-        name="lwr4plus",
-        url="package://drake_prioctl/lwr4plus.sdf",
-        base_link="lwr_base_link",
-        links=tuple(f"lwr_{i}_link" for i in range(1, 8)),
-        joints=(
-            "lwr_a1_joint",
-            "lwr_a2_joint",
-            "lwr_e1_joint",
-            "lwr_a3_joint",
-            "lwr_a4_joint",
-            "lwr_a5_joint",
-            "lwr_a6_joint",
-        ),
-    ),
-    "iiwa14": RobotModel(
-        name="iiwa14",
-        url="package://drake_prioctl/iiwa14.sdf",
-        base_link="iiwa_link_0",
-        links=tuple(f"iiwa_link_{i}" for i in range(1, 8)),
-        joints=tuple(f"iiwa_joint_{i}" for i in range(1, 8)),
-    ),
-}
+ROBOTS: collections.abc.Mapping = _Robots()
 
 #: The paper's configuration (rad): flange pointing straight down in front of the robot.
 PAPER_Q: tuple[float, ...] = (0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0)
-
-
-def models_dir() -> pathlib.Path:
-    """Return the directory holding ``package.xml`` and the SDF files.
-
-    Installed from a wheel: the package data ``drake_prioctl/robot_models``. From a checkout
-    (``pip install -e .``, as the Makefile does): ``<repo>/models``, beside the package.
-    """
-    installed = pathlib.Path(str(importlib.resources.files("drake_prioctl") / "robot_models"))
-    checkout = pathlib.Path(__file__).resolve().parent.parent / "models"
-    for path in (installed, checkout):
-        if (path / "package.xml").is_file():
-            return path
-    raise PrioctlError(
-        f"the robot models are missing: neither {installed} (an installed wheel) nor {checkout} "
-        "(a checkout) holds package.xml; reinstall drake_prioctl"
-    )
-
-
-def make_parser(plant: MultibodyPlant) -> Parser:
-    """Return a ``Parser(plant)`` whose package map resolves ``package://drake_prioctl/...``."""
-    parser = Parser(plant)
-    package_map = parser.package_map()
-    if not package_map.Contains("drake_prioctl"):
-        package_map.AddPackageXml(str(models_dir() / "package.xml"))
-    return parser
-
-
-def get_robot(name: str) -> RobotModel:
-    """Return the :class:`RobotModel` called ``name``.
-
-    Raises:
-        ConfigError: (field ``"robot"``) when ``name`` is not one of :data:`ROBOTS`.
-    """
-    try:
-        return ROBOTS[name]
-    except (KeyError, TypeError):
-        raise ConfigError("robot", name, f"one of {sorted(ROBOTS)}") from None
-
-
-def add_robot(
-    plant: MultibodyPlant, name: str, X_WB: RigidTransform | None = None
-) -> ModelInstanceIndex:
-    """Parse robot ``name`` into ``plant`` and weld its base link to the world at ``X_WB``.
-
-    Args:
-        plant: a plant that is not finalized yet.
-        name: a key of :data:`ROBOTS`.
-        X_WB: pose of the base link in the world; identity when None.
-
-    Returns:
-        The model instance of the robot.
-    """
-    robot = get_robot(name)
-    (instance,) = make_parser(plant).AddModels(url=robot.url)
-    plant.WeldFrames(
-        plant.world_frame(),
-        plant.GetFrameByName(robot.base_link, instance),
-        RigidTransform() if X_WB is None else X_WB,
-    )
-    return instance
 
 
 @dataclasses.dataclass
@@ -223,12 +145,33 @@ def make_model_plant(
 
     It lives outside any diagram, is never stepped and has no geometry: the controller's systems
     only evaluate its kinematics and dynamics in their own contexts. It is built from the nominal
-    SDF, so nothing of the simulated robot's `robot_errors` is in it.
+    model, so nothing of the simulated robot's `robot_errors` is in it.
     """
     plant = MultibodyPlant(time_step)
-    instance = add_robot(plant, robot)
+    model = get_robot(robot)
+    instance = add_robot(plant, model)
     if tool is not None and tool.enabled:
         validate_tool(tool)
-        add_tool(plant, plant.GetFrameByName(get_robot(robot).flange_frame, instance), tool)
+        add_tool(plant, plant.GetFrameByName(model.flange_frame, instance), tool)
     plant.Finalize()
     return plant
+
+
+__all__ = [
+    "PAPER_Q",
+    "ROBOTS",
+    "SENSOR_JOINT",
+    "TOOL_BODY",
+    "TOOL_TIP_FRAME",
+    "WRITTEN_HERE",
+    "RobotModel",
+    "ToolConfig",
+    "add_robot",
+    "add_tool",
+    "get_robot",
+    "make_model_plant",
+    "make_parser",
+    "models_dir",
+    "shipped_names",
+    "validate_tool",
+]

@@ -16,6 +16,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.models import ROBOTS, TOOL_TIP_FRAME, ToolConfig, get_robot
+from drake_prioctl.robots.description import beside
 from drake_prioctl.scenario_world import (
     VELOCITY_SOURCES,
     BoxConfig,
@@ -246,8 +247,8 @@ class Scenario:
     Args:
         name: short name, e.g. "case3".
         description: one line for listings.
-        robot: "lwr4plus" or "iiwa14".
-        q_initial: initial configuration [rad]; empty: the paper's q_d.
+        robot: a shipped robot ("lwr4plus", "panda", ...), a description .yaml or a .urdf/.sdf.
+        q_initial: initial configuration [rad]; empty: the robot's home (LWR: the paper's q_d).
         duration: simulated time [s].
         time_step: plant and controller period [s].
         levels: task levels, highest priority first; the null space is the last level.
@@ -319,6 +320,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ConfigError(f"scenario file {path}", "its content", f"a valid Scenario: {e}") from e
     if not scenario.name:
         scenario.name = path.stem
+    scenario.robot = beside(scenario.robot, path.parent)
     return scenario
 
 
@@ -337,8 +339,9 @@ def resolved(scenario: Scenario) -> Scenario:
     checked by `build_scenario` before any simulation.
     """
     s = copy.deepcopy(scenario)
-    n = len(get_robot(s.robot).joints)
-    s.q_initial = list(finite_array("q_initial", s.q_initial or PAPER_Q, n))
+    robot = get_robot(s.robot)
+    n = len(robot.joints)
+    s.q_initial = list(finite_array("q_initial", s.q_initial or robot.home, n))
     s.nullspace.q_desired = list(
         finite_array("nullspace.q_desired", s.nullspace.q_desired or s.q_initial, n)
     )
@@ -408,7 +411,7 @@ def resolved(scenario: Scenario) -> Scenario:
     _check_task_names(s)
     _check_magnitudes(s)
     _check_safety(s, n)
-    validate_robot_errors(s.robot_errors, get_robot(s.robot).links, n)
+    validate_robot_errors(s.robot_errors, robot.links, n)
     _check_sensing(s)
     return s
 

@@ -75,11 +75,13 @@ def test_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b"}, "b": set()}) is None
 
 
-#: The data and descriptions both sides read: they import only each other.
+#: The data and descriptions both sides read: they import only each other. The robot
+#: descriptions (drake_prioctl/robots/) are data too: the model plant and the simulated plant
+#: are both built from them.
 NEUTRAL = {
     f"drake_prioctl.{name}"
     for name in ("errors", "scenarios", "scenario_world", "schema_check", "models", "filters")
-}
+} | {_module_name(p) for p in (PACKAGE / "robots").glob("*.py")}
 
 
 def _in(name: str, folder: str) -> bool:

@@ -345,7 +345,7 @@ def test_unknown_robot_raises_config_error():
     """An unknown robot name raises ConfigError naming the field "robot" (and add_robot does
     so before touching the plant)."""
     with pytest.raises(ConfigError) as info:
-        get_robot("ur5")
+        get_robot("ur10")
     assert info.value.field == "robot"
     assert "robot" in str(info.value) and "iiwa14" in str(info.value)
     plant = MultibodyPlant(0.0)

@@ -194,8 +194,8 @@ def test_robot_variant_maps_the_scenario(tmp_path):
         )
         == 0
     )
-    with pytest.raises(ConfigError, match="robot: got 'ur5'"):
-        for_robot(load_scenario("case1"), "ur5")
+    with pytest.raises(ConfigError, match="robot: got 'ur10'"):
+        for_robot(load_scenario("case1"), "ur10")
     unmapped = load_scenario("case1")
     unmapped.robot_variants = {}
     with pytest.raises(ConfigError, match="--robot"):

@@ -29,8 +29,8 @@ def _expect(scenario, field: str, value_text: str | None = None, error=ConfigErr
 
 def test_unknown_robot(case3):
     """An unknown robot names the field and the robots that exist."""
-    case3.robot = "ur5"
-    message = _expect(case3, "robot", "'ur5'")
+    case3.robot = "ur10"
+    message = _expect(case3, "robot", "'ur10'")
     assert "lwr4plus" in message and "iiwa14" in message
 
 

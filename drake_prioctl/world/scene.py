@@ -32,8 +32,6 @@ from drake_prioctl.models import (
     add_robot,
     add_tool,
     get_robot,
-    make_parser,
-    models_dir,
     validate_tool,
 )
 from drake_prioctl.scenario_world import (
@@ -44,7 +42,7 @@ from drake_prioctl.scenario_world import (
     per_joint,
     validate_box,
 )
-from drake_prioctl.world.robot_errors import perturbed_sdf
+from drake_prioctl.world.robot_errors import perturbed_model
 
 
 def add_box(plant: MultibodyPlant, box: BoxConfig) -> None:
@@ -69,10 +67,16 @@ def add_box(plant: MultibodyPlant, box: BoxConfig) -> None:
     )
 
 
-def _exclude_robot_tool_collisions(plant: MultibodyPlant, scene_graph: SceneGraph, robot) -> None:
-    """The tool never collides with its own robot (it is welded to link 7 and passes the wrist)."""
+def _exclude_robot_tool_collisions(
+    plant: MultibodyPlant, scene_graph: SceneGraph, robot, tool: bool
+) -> None:
+    """The robot never collides with itself, nor the tool with its robot (it is welded to the
+    flange and passes the wrist). The models written here filter their own pairs already; a
+    URDF's collision meshes become convex hulls, which overlap between links that are not
+    neighbours (a URDF leaves that to an SRDF Drake does not read)."""
     bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot)]
-    bodies += [plant.GetBodyByName(TOOL_BODY)]
+    if tool:
+        bodies += [plant.GetBodyByName(TOOL_BODY)]
     geometries = plant.CollectRegisteredGeometries(bodies)
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeWithin(geometries)
@@ -85,22 +89,18 @@ PAYLOAD_BODY = "payload"
 def add_true_robot(
     plant: MultibodyPlant, robot: str, errors: RobotErrorsConfig
 ) -> ModelInstanceIndex:
-    """The robot `robot` from its nominal SDF with `errors` applied (see robot_errors.py).
+    """The robot `robot` from its nominal model file with `errors` applied (robot_errors.py).
 
     Joint damping (viscous friction) and rotor inertia are set as the joints' and actuators'
     defaults; the Coulomb part is the `JointFriction` system's. `plant` must not be finalized.
     """
     model = get_robot(robot)
     if errors.links:
-        text = (models_dir() / f"{model.name}.sdf").read_text()
-        (instance,) = make_parser(plant).AddModelsFromString(
-            perturbed_sdf(text, errors.links), "sdf"
-        )
-        plant.WeldFrames(
-            plant.world_frame(), plant.GetFrameByName(model.base_link, instance), RigidTransform()
+        instance = add_robot(
+            plant, model, edit=lambda text, fmt: perturbed_model(text, fmt, errors.links)
         )
     else:
-        instance = add_robot(plant, robot)
+        instance = add_robot(plant, model)
     n = len(model.joints)
     viscous, _, _ = friction_arrays(errors.friction, n)
     rotor = per_joint("robot_errors.rotor_inertia_scale", errors.rotor_inertia_scale, n, 1.0, 1e-9)
@@ -168,6 +168,5 @@ def add_scene(
         names.add(box.name)
         add_box(plant, box)
     plant.Finalize()
-    if tool is not None and tool.enabled:
-        _exclude_robot_tool_collisions(plant, scene_graph, instance)
+    _exclude_robot_tool_collisions(plant, scene_graph, instance, tool is not None and tool.enabled)
     return plant, scene_graph, instance
