@@ -13,17 +13,48 @@ from drake_prioctl.models import get_robot, make_model_plant
 from drake_prioctl.scenarios import Scenario, finite_array
 
 
+def _reach(plant: MultibodyPlant, context, frame, point: np.ndarray, shoulder_joint):
+    """An upper bound of the distance from the shoulder (the origin of joint 2) to `point` of
+    `frame` over every configuration: the lengths of the links between, joint origin to joint
+    origin (each fixed in its link, whatever the joints do), or None when the point does not
+    lie beyond the shoulder."""
+    inboard = {}
+    for index in plant.GetJointIndices():
+        joint = plant.get_joint(index)
+        inboard[joint.child_body().index()] = joint
+    body, p = frame.body(), frame.CalcPoseInWorld(context) @ point
+    reach = 0.0
+    while body.index() in inboard:
+        joint = inboard[body.index()]
+        o_child = joint.frame_on_child().CalcPoseInWorld(context).translation()
+        o_parent = joint.frame_on_parent().CalcPoseInWorld(context).translation()
+        reach += np.linalg.norm(p - o_child)
+        if joint.index() == shoulder_joint.index():
+            return reach
+        reach += np.linalg.norm(o_child - o_parent)
+        if joint.type_name() == "prismatic":
+            reach += max(
+                abs(joint.position_lower_limits()[0]), abs(joint.position_upper_limits()[0])
+            )
+        body, p = joint.parent_body(), o_parent
+    return None
+
+
 def check_reach(plant: MultibodyPlant, scenario: Scenario, task, field: str) -> None:
     """Raise a ConfigError if a position target lies beyond the arm's reach.
 
-    The point can be no farther from the shoulder (the origin of link 2, on the axis of joint 2)
-    than at the stretched configuration q = 0; the target is checked on the controlled axes only.
+    The point can be no farther from the shoulder (the origin of joint 2) than the lengths of
+    the links between (at q = 0 on the LWR and the iiwa, stretched, exactly that far; an arm
+    whose q = 0 is folded, as the xArm7's, is measured the same way). The target is checked on
+    the controlled axes only.
     """
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, np.zeros(plant.num_positions()))
-    shoulder_frame = plant.GetBodyByName(get_robot(scenario.robot).links[1]).body_frame()
-    shoulder = shoulder_frame.CalcPoseInWorld(context).translation()
-    reach = np.linalg.norm(task.frame.CalcPoseInWorld(context) @ task.point - shoulder)
+    shoulder_joint = plant.GetJointByName(get_robot(scenario.robot).joints[1])
+    shoulder = shoulder_joint.frame_on_child().CalcPoseInWorld(context).translation()
+    reach = _reach(plant, context, task.frame, task.point, shoulder_joint)
+    if reach is None:
+        return
     distance = np.linalg.norm((task.target - shoulder)[task.rows])
     if distance > reach:
         raise ConfigError(
