@@ -77,7 +77,7 @@ def scenario_folder(name: str, robot: str | None, assignments: list[str]) -> Pat
     one subfolder per controller — so a run and a compare of the same scenario, robot and
     overrides share one folder and never land in another's.
     """
-    folder = name + (f"_{robot}" if robot else "")
+    folder = name + (f"_{Path(robot).stem}" if robot else "")  # a robot file: its stem
     if assignments:
         digest = hashlib.sha1("\n".join(assignments).encode()).hexdigest()[:8]
         folder += f"_set-{digest}"
@@ -344,6 +344,13 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_robot_describe(args) -> int:
+    from drake_prioctl.robots.describe import describe
+
+    print(describe(args.robot))
+    return 0
+
+
 def _machine() -> str:
     import platform
 
@@ -427,6 +434,12 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--levels", type=int, help="instead: 1..N one-dimensional levels")
     bench.add_argument("--json", help="also write the numbers to this file")
     bench.set_defaults(func=cmd_bench)
+    robot = sub.add_parser("robot", help="robot descriptions").add_subparsers(
+        dest="robot_command", required=True
+    )
+    describe = robot.add_parser("describe", help="joints, limits, links, frames, reach, mass")
+    describe.add_argument("robot", help="a shipped robot, a description .yaml or a .urdf/.sdf")
+    describe.set_defaults(func=cmd_robot_describe)
     args = parser.parse_args(argv)
     try:
         code = args.func(args)
