@@ -1,12 +1,36 @@
 """The drake-prioctl command line."""
 
+import importlib.metadata
+import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 from drake_prioctl.cli import main
-from drake_prioctl.scenarios import scenario_names
+from drake_prioctl.robots.description import shipped_names
+from drake_prioctl.scenarios import load_scenario, scenario_names
+
+
+def _has_arms() -> bool:
+    """example-robot-data and trimesh, the `[arms]` extra, are installed."""
+    try:
+        importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        return False
+    return importlib.util.find_spec("trimesh") is not None
+
+
+#: The scenarios on the third-party arms need the `[arms]` extra; the others never do.
+SCENARIOS = [
+    pytest.param(
+        name,
+        marks=pytest.mark.skipif(not _has_arms(), reason="needs pip install -e '.[arms]'"),
+    )
+    if load_scenario(name).robot in set(shipped_names()) - {"lwr4plus", "iiwa14"}
+    else name
+    for name in scenario_names()
+]
 
 REQUIRED = {
     "scenario",
@@ -60,7 +84,7 @@ def test_diagram_command(tmp_path):
         assert f"name={name}" in dot
 
 
-@pytest.mark.parametrize("name", scenario_names())
+@pytest.mark.parametrize("name", SCENARIOS)
 def test_committed_diagram_matches_code(tmp_path, name):
     """diagrams/<case>.dot is what the code generates (regenerate with `make diagrams`)."""
     assert main(["diagram", name, "--out", str(tmp_path)]) == 0

@@ -37,12 +37,15 @@ def wheel(tmp_path_factory) -> Path:
 
 
 def test_wheel_holds_the_models_and_scenarios(wheel):
-    """The wheel has both robot models with their package.xml, and every shipped scenario."""
+    """The wheel has both robot models with their package.xml, every shipped scenario and
+    every shipped robot description."""
     names = set(zipfile.ZipFile(wheel).namelist())
     for model in sorted((ROOT / "models").iterdir()):
         assert f"drake_prioctl/robot_models/{model.name}" in names
     for scenario in sorted((ROOT / "drake_prioctl" / "scenarios").glob("*.yaml")):
         assert f"drake_prioctl/scenarios/{scenario.name}" in names
+    for robot in sorted((ROOT / "drake_prioctl" / "robots").glob("*.yaml")):
+        assert f"drake_prioctl/robots/{robot.name}" in names
 
 
 def _venv(path: Path, *, system_deps: bool) -> Path:
