@@ -196,9 +196,10 @@ def test_actuators_follow_the_joints(tmp_path):
 
 
 def test_stl_collision_meshes_are_converted_into_a_cache(tmp_path, monkeypatch):
-    """An STL collision mesh (Drake's parser with a SceneGraph takes only OBJ for it) is
-    converted to OBJ once, into $DRAKE_PRIOCTL_CACHE, and the simulated plant gets it;
-    `collision: none` leaves the robot without collision geometry."""
+    """An STL mesh (Drake's parser with a SceneGraph takes only OBJ for a collision mesh,
+    Meshcat draws no STL) is converted to OBJ once, into $DRAKE_PRIOCTL_CACHE, and the
+    simulated plant gets it for both roles; `collision: none` leaves the robot without
+    collision geometry."""
     pytest.importorskip("trimesh")
     monkeypatch.setenv("DRAKE_PRIOCTL_CACHE", str(tmp_path / "cache"))
     (tmp_path / "meshes").mkdir()
@@ -216,7 +217,10 @@ def test_stl_collision_meshes_are_converted_into_a_cache(tmp_path, monkeypatch):
         )
         + "endsolid t\n"
     )
-    mesh = '<collision><geometry><mesh filename="../meshes/box.stl"/></geometry></collision>'
+    mesh = (
+        '<visual><geometry><mesh filename="../meshes/box.stl"/></geometry></visual>'
+        '<collision><geometry><mesh filename="../meshes/box.stl"/></geometry></collision>'
+    )
     arm = ARM.replace('<link name="tip"/>', f'<link name="tip">{mesh}</link>')
     (tmp_path / "urdf").mkdir()
     (tmp_path / "urdf" / "toy.urdf").write_text(arm)
@@ -225,10 +229,14 @@ def test_stl_collision_meshes_are_converted_into_a_cache(tmp_path, monkeypatch):
         (tmp_path / f"{collision}.yaml").write_text(
             DESCRIPTION.replace("toy.urdf", "urdf/toy.urdf") + f"collision: {collision}\n"
         )
-        plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=1e-3), DiagramBuilder())
+        plant, scene_graph = AddMultibodyPlant(
+            MultibodyPlantConfig(time_step=1e-3), DiagramBuilder()
+        )
         add_robot(plant, str(tmp_path / f"{collision}.yaml"))
         plant.Finalize()
         assert plant.num_collision_geometries() == count
+        (visual,) = plant.GetVisualGeometriesForBody(plant.GetBodyByName("tip"))
+        assert scene_graph.model_inspector().GetShape(visual).extension() == ".obj"
     (converted,) = (tmp_path / "cache" / "meshes").glob("*/box.obj")
     assert to_obj(tmp_path / "meshes" / "box.stl") == converted
 

@@ -1,11 +1,11 @@
 """The model file's text as Drake can parse it with a SceneGraph: every mesh URI resolved to a file,
-STL and DAE collision meshes converted to OBJ in a cache, and the mimic tags of locked joints
-taken out.
+STL and DAE collision meshes and STL visual meshes converted to OBJ in a cache, and the mimic
+tags of locked joints taken out.
 
 With a SceneGraph, Drake 1.51's Parser computes a convex hull of each collision mesh and takes
-only .obj, .vtk and .gltf for it; the visual meshes it passes on as they are (Meshcat draws
-.dae and .stl). The conversion uses trimesh, the `[arms]` extra, and is cached by the source
-file's path, size and time, so it runs once per mesh and machine. The controller's model has no
+only .obj, .vtk and .gltf for it; Meshcat draws .obj, .gltf and .dae visuals and leaves an .stl
+one out. The conversion uses trimesh, the `[arms]` extra, and is cached by the source file's
+path, size and time, so it runs once per mesh and machine. The controller's model has no
 SceneGraph and never needs any of this.
 """
 
@@ -18,7 +18,8 @@ from pathlib import Path
 from drake_prioctl.errors import ConfigError
 from drake_prioctl.robots.description import ARMS_EXTRA
 
-CONVERTED = (".stl", ".dae")
+#: The mesh kinds converted to OBJ, per role.
+CONVERTED = {"collision": (".stl", ".dae"), "visual": (".stl",)}
 _BLOCK = re.compile(r"<(visual|collision)\b[^>]*?(?:/>|>.*?</\1\s*>)", re.S)
 _URDF_MESH = re.compile(r'(<mesh\b[^>]*?\bfilename\s*=\s*)(["\'])(.*?)\2', re.S)
 _SDF_URI = re.compile(r"(<uri>)\s*(.*?)\s*(</uri>)", re.S)
@@ -124,7 +125,7 @@ def prepare(
     convert: bool,
 ) -> str:
     """The model text with each mesh URI resolved to a file:// URI (every package checked),
-    collision STL/DAE meshes converted to OBJ when `convert`, and the robot's collision
+    the meshes of CONVERTED converted to OBJ when `convert`, and the robot's collision
     elements taken out when `collision` is "none"."""
     pattern = _URDF_MESH if fmt == "urdf" else _SDF_URI
 
@@ -136,7 +137,7 @@ def prepare(
         def uri(m: re.Match) -> str:
             raw = m.group(3) if fmt == "urdf" else m.group(2)
             path = resolve_uri(raw, model_dir, packages, model)
-            if convert and role == "collision" and path.suffix.lower() in CONVERTED:
+            if convert and path.suffix.lower() in CONVERTED[role]:
                 path = to_obj(path)
             new = f"file://{path}"
             return (

@@ -67,7 +67,7 @@ def add_box(plant: MultibodyPlant, box: BoxConfig) -> None:
     )
 
 
-def _exclude_robot_tool_collisions(
+def _filter_robot_collisions(
     plant: MultibodyPlant, scene_graph: SceneGraph, robot, tool: bool
 ) -> None:
     """The robot never collides with itself, nor the tool with its robot (it is welded to the
@@ -168,5 +168,5 @@ def add_scene(
         names.add(box.name)
         add_box(plant, box)
     plant.Finalize()
-    _exclude_robot_tool_collisions(plant, scene_graph, instance, tool is not None and tool.enabled)
+    _filter_robot_collisions(plant, scene_graph, instance, tool is not None and tool.enabled)
     return plant, scene_graph, instance
