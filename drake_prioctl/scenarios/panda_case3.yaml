@@ -64,11 +64,12 @@ environment:
 # The same tasks on the xArm7 (`--robot xarm7`): its flange and wrist frames come from its
 # description; the pushed bodies and points map to its links (link 3's origin is at its elbow,
 # link 4 is its forearm, link 6's origin its wrist joint). Its link 7 is light (1.4e-4 kg m²
-# about joint 7, against 0.0067 on the Panda): the sampled null-space damper of 6 Nm s/rad
-# makes joint 7 ring at 500 Hz (measured: it does from 3, not at 2); 1 leaves a factor 2.
+# about joint 7, against 0.0067 on the Panda) and joint 7 is in the null space: the sampled
+# null-space damper b holds it only while b h < 2 I, b < 0.28 Nm s/rad (measured without the
+# URDF's joint damping: 0.2 holds, 0.5 rings at 500 Hz; with it, 2 holds and 3 rings).
 robot_variants:
   xarm7:
-    nullspace.damping: "1.0"
+    nullspace.damping: "0.2"
     pushes[0].body: link3
     pushes[0].point: "[0.0, 0.0, 0.0]"
     pushes[1].body: link7
