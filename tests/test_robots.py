@@ -67,7 +67,7 @@ joints: [j1, j2, j3]
 flange: tip
 frames:
   wrist: {link: l3, xyz: [0.0, 0.0, 0.1]}
-home: [0.0, 0.5, -1.0]
+home: [0.0, 0.8, 0.8]
 """
 #: Flange XY on the toy (2 of its 3 joints), the null space the third.
 SCENARIO = """\
@@ -170,6 +170,31 @@ def test_locked_mimic_fingers_are_welded_at_their_values(tmp_path):
     left = plant.GetBodyByName("left").EvalPoseInWorld(context).translation()
     right = plant.GetBodyByName("right").EvalPoseInWorld(context).translation()
     np.testing.assert_allclose(left - right, [0, 0.04, 0], atol=1e-12)
+
+
+def test_the_tool_sensor_reads_its_own_weld_on_an_arm_with_locked_joints(tmp_path):
+    """Locking a joint removes it from the plant, so joint indices skip it; the F/T sensor
+    reads the reaction at its own weld (the reactions are listed by ordinal): at rest with
+    nothing touching, the tool's contact force is zero, not the weight another weld carries."""
+    from pydrake.systems.analysis import Simulator
+
+    from drake_prioctl.builder import build_scenario
+    from drake_prioctl.scenarios import load_scenario
+
+    fingers = _link("left", "0.5") + _joint("f1", "l3", "left", "0 1 0", "prismatic")
+    _write(
+        tmp_path,
+        arm=ARM.replace("</robot>", fingers + "</robot>"),
+        description=DESCRIPTION + "locked: {f1: 0.0}\n",
+    )
+    scenario = load_scenario(str(tmp_path / "probe.yaml"))
+    scenario.tool.enabled, scenario.pushes = True, []
+    built = build_scenario(scenario)
+    simulator = Simulator(built.diagram)
+    simulator.AdvanceTo(0.3)  # settled: the first ticks' torque rate limit lets the arm sag
+    sensor = built.systems["ft_sensor"]
+    wrench = sensor.raw_wrench(sensor.GetMyContextFromRoot(simulator.get_context()))
+    assert np.linalg.norm(wrench[3:]) < 0.05  # [N]; the finger's weld carries 4.9 N
 
 
 def test_actuators_follow_the_joints(tmp_path):
@@ -361,7 +386,7 @@ def test_joints_locked_and_ordered(tmp_path, capsys):
         capsys,
         "locked: got {}",
         "a value for each moving joint not in joints: ['j3']",
-        description=DESCRIPTION.replace(", j3]", "]").replace(", -1.0]", "]"),
+        description=DESCRIPTION.replace(", j3]", "]").replace("0.8, 0.8]", "0.8]"),
     )
     _refused(
         tmp_path,
@@ -464,16 +489,16 @@ def test_fields_of_the_description(tmp_path, capsys):
     _refused(
         tmp_path,
         capsys,
-        "home: got [0.0, 0.5]",
+        "home: got [0.0, 0.8]",
         "3 numbers",
-        description=DESCRIPTION.replace(", -1.0]", "]"),
+        description=DESCRIPTION.replace("0.8, 0.8]", "0.8]"),
     )
     _refused(
         tmp_path,
         capsys,
         "home[2]: got -3.0",
         "within joint 'j3'",
-        description=DESCRIPTION.replace("-1.0]", "-3.0]"),
+        description=DESCRIPTION.replace("0.8, 0.8]", "0.8, -3.0]"),
     )
 
 

@@ -82,7 +82,10 @@ class ForceTorqueSensor(LeafSystem):
         self._plant = plant
         self._ctx = plant.CreateDefaultContext()
         weld = plant.GetJointByName(joint)
-        self._joint_index = int(weld.index())
+        # The reaction forces are listed by joint ordinal: the index among the joints there
+        # are, which differs from the JointIndex once a joint was removed (a locked finger
+        # becomes a weld) and pydrake has no Joint.ordinal().
+        self._joint_index = sum(1 for i in plant.GetJointIndices() if i < weld.index())
         self._tool = weld.child_body()
         self._flange = weld.frame_on_parent()
         self._tip = plant.GetFrameByName(tip_frame)
