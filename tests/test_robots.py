@@ -268,14 +268,24 @@ def test_stl_collision_meshes_are_converted_into_a_cache(tmp_path, monkeypatch):
 
 def test_robot_errors_on_a_urdf_arm(tmp_path):
     """robot_errors' link errors are written into a URDF's inertials as into an SDF's: the
-    simulated link is twice as heavy, the controller's model keeps the file's mass."""
-    _write(tmp_path)
+    simulated link is twice as heavy, the controller's model keeps the file's mass; the rotor
+    inertia errors reach every controlled joint's actuator, also when a locked joint's
+    actuator was taken out before them."""
+    finger = _link("left", "0.1") + _joint("f1", "base", "left", "0 1 0", "prismatic")
+    arm = ARM.replace("</robot>", finger + _transmission("f1", "mf1") + "</robot>")
+    arm = arm.replace(_transmission("j1", "mj1"), "").replace(
+        "</robot>", _transmission("j1", "mj1") + "</robot>"
+    )  # the finger's actuator before j1's: the rebuilt actuators follow removed ones
+    _write(tmp_path, arm=arm, description=DESCRIPTION + "locked: {f1: 0.0}\n")
     robot = str(tmp_path / "toy.yaml")
     plant = MultibodyPlant(1e-3)
-    errors = RobotErrorsConfig(links=[LinkErrorConfig(link="l2", mass_scale=2.0)])
+    errors = RobotErrorsConfig(
+        links=[LinkErrorConfig(link="l2", mass_scale=2.0)], rotor_inertia_scale=[2.0]
+    )
     add_true_robot(plant, robot, errors)
     plant.Finalize()
     assert plant.GetBodyByName("l2").default_mass() == 2.0
+    assert plant.num_actuators() == 3
     assert make_model_plant(robot=robot).GetBodyByName("l2").default_mass() == 1.0
 
 

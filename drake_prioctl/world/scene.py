@@ -18,7 +18,6 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import (
-    JointActuatorIndex,
     ModelInstanceIndex,
     SpatialInertia,
     UnitInertia,
@@ -34,6 +33,7 @@ from drake_prioctl.models import (
     get_robot,
     validate_tool,
 )
+from drake_prioctl.robots.loader import actuators_of
 from drake_prioctl.scenario_world import (
     BoxConfig,
     RobotErrorsConfig,
@@ -107,11 +107,9 @@ def add_true_robot(
     for i, name in enumerate(model.joints):
         joint = plant.GetJointByName(name, instance)
         joint.set_default_damping(joint.default_damping() + viscous[i])
-    # (GetJointActuatorIndices is empty before Finalize: walk the indices.)
-    for index in range(plant.num_actuators()):
-        actuator = plant.get_joint_actuator(JointActuatorIndex(index))
-        if actuator.model_instance() != instance:
-            continue
+    # (GetJointActuatorIndices is empty before Finalize, and a locked joint's actuator leaves a
+    # hole in the indices: actuators_of walks them.)
+    for actuator in actuators_of(plant, instance):
         i = model.joints.index(actuator.joint().name())
         actuator.set_default_rotor_inertia(actuator.default_rotor_inertia() * rotor[i])
     payload = errors.payload
