@@ -132,6 +132,27 @@ def test_a_bare_urdf_is_a_robot(tmp_path):
     assert robot.description.flange == "l3" and robot.home == (0.0, 0.0, 0.0)
 
 
+def test_a_package_named_like_a_folder_above_the_model_needs_no_entry(tmp_path):
+    """The ROS layout: package://toy_pkg/... resolves to the folder toy_pkg above the model
+    without a `packages` entry, and the simulated plant draws the mesh."""
+    (tmp_path / "toy_pkg" / "urdf").mkdir(parents=True)
+    (tmp_path / "toy_pkg" / "meshes").mkdir()
+    (tmp_path / "toy_pkg" / "meshes" / "tip.obj").write_text(
+        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+    )
+    mesh = (
+        '<visual><geometry><mesh filename="package://toy_pkg/meshes/tip.obj"/></geometry></visual>'
+    )
+    model = tmp_path / "toy_pkg" / "urdf" / "toy.urdf"
+    model.write_text(ARM.replace('<link name="tip"/>', f'<link name="tip">{mesh}</link>'))
+    robot = get_robot(str(model))
+    assert dict(robot.packages)["toy_pkg"] == str(tmp_path / "toy_pkg")
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=1e-3), DiagramBuilder())
+    add_robot(plant, robot)
+    plant.Finalize()
+    assert plant.GetVisualGeometriesForBody(plant.GetBodyByName("tip"))
+
+
 def test_lwr_and_iiwa_are_descriptions_and_unchanged():
     """The two models written here are shipped descriptions; the plant they give is the one the
     SDF gave before: the same joints, home (the paper's q_d), mass matrix and limits."""
