@@ -80,7 +80,15 @@ def test_cycle_finder_finds_a_cycle():
 #: are both built from them.
 NEUTRAL = {
     f"drake_prioctl.{name}"
-    for name in ("errors", "scenarios", "scenario_world", "schema_check", "models", "filters")
+    for name in (
+        "errors",
+        "scenarios",
+        "scenario_checks",
+        "scenario_world",
+        "schema_check",
+        "models",
+        "filters",
+    )
 } | {_module_name(p) for p in (PACKAGE / "robots").glob("*.py")}
 
 
