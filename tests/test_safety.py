@@ -372,9 +372,9 @@ def test_a_drake_solver_failure_is_a_clean_failure_with_partial_outputs(
     """With the static push bound lifted, a 1e30 N push makes Drake's contact solver fail at
     runtime: SimulationDiverged with the time and one line, the log, metrics and figures up to
     it written; the CLI prints one line and exits 1."""
-    import drake_prioctl.scenarios
+    import drake_prioctl.scenario_checks
 
-    monkeypatch.setattr(drake_prioctl.scenarios, "MAX_PUSH_FORCE", math.inf)
+    monkeypatch.setattr(drake_prioctl.scenario_checks, "MAX_PUSH_FORCE", math.inf)
     sets = [
         "pushes[0].force=[0,1e30,0]",
         "pushes[0].start=0.05",
