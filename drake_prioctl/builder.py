@@ -14,6 +14,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, OutputPort
 
 from drake_prioctl.baselines.diagram import BaselineController, make_baseline
+from drake_prioctl.controller.contact import ContactEstimator
 from drake_prioctl.controller.diagram import PrioritizedController
 from drake_prioctl.controller.setup import (
     check_joint_limits,
@@ -111,7 +112,29 @@ def _add_connected(builder, plant, s: Scenario, controller: Diagram) -> dict[str
     ports, command_inputs = add_robot_interface(builder, plant, s, systems)
     builder.AddSystem(controller)
     connect_controller(builder, controller, ports, command_inputs)
+    add_contact_estimator(builder, s, controller, ports, systems)
     return {**systems, **controller.systems, "controller_diagram": controller}
+
+
+def add_contact_estimator(builder, s: Scenario, controller: Diagram, ports, systems) -> None:
+    """With `contact_estimation.enabled`, a ContactEstimator named "contact_estimator" on the
+    controller's residual and model and the measured positions (systems["contact_estimator"])."""
+    if not s.contact_estimation.enabled:
+        return
+    if not controller.HasOutputPort("external_torque_estimated"):
+        raise ConfigError(
+            "contact_estimation.enabled", True, "the prioritized controller (it reads its observer)"
+        )
+    estimator = builder.AddNamedSystem(
+        "contact_estimator",
+        ContactEstimator(plant=controller.model_plant, robot=s.robot, config=s.contact_estimation),
+    )
+    builder.Connect(
+        controller.GetOutputPort("external_torque_estimated"),
+        estimator.GetInputPort("external_torque_estimated"),
+    )
+    builder.Connect(ports["position_measured"], estimator.GetInputPort("position_measured"))
+    systems["contact_estimator"] = estimator
 
 
 def add_selected_controller(
@@ -164,6 +187,7 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
     }
     connect_controller(builder, controller, ports, [station.GetInputPort("torque_commanded")])
     systems = {**station.systems, **controller.systems}
+    add_contact_estimator(builder, s, controller, ports, systems)
     if meshcat is not None:
         from drake_prioctl.world.visualization import add_visualization
 

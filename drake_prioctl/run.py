@@ -15,6 +15,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from drake_prioctl.analysis.contact_metrics import contact_metrics
 from drake_prioctl.analysis.metrics import compute_metrics, priority_residuals
 from drake_prioctl.builder import BuiltScenario, build_scenario, start_command_lines
 from drake_prioctl.errors import ConfigError, SimulationDiverged, caused_by_interrupt
@@ -78,6 +79,11 @@ class _Recorder:
             )
         if controller.HasOutputPort("external_torque_estimated_tared"):
             self.rows["r_tared"] = []
+        # The contact estimate each tick; its candidate points at each estimator update in contact.
+        self.estimator = built.systems.get("contact_estimator")
+        self.candidates: list[tuple[float, np.ndarray]] = []
+        if self.estimator is not None:
+            self.rows["contact_estimate"] = []
         self.errors = [[] for _ in self.levels]
         self.tick_s: list[float] = []
         self.eq13 = 0.0
@@ -173,6 +179,8 @@ class _Recorder:
             rows["contact"].append(np.copy(self._contact[0].Eval(self._contact[1])))
         if self._tared is not None:
             rows["r_tared"].append(np.copy(self._tared[0].Eval(self._tared[1])))
+        if self.estimator is not None:
+            self._log_contact(root_context, t)
         if self._tool_body is not None and self.first_tool_contact is None and self._tool_touches():
             self.first_tool_contact = t
         for k, (error_port, ctx) in enumerate(self._errors):
@@ -187,6 +195,15 @@ class _Recorder:
         if self.stop_requested:  # Ctrl-C: this tick is logged, the simulation ends after it
             return EventStatus.ReachedTermination(self.diagram, "interrupted (Ctrl-C)")
         return EventStatus.Succeeded()
+
+    def _log_contact(self, root_context, t: float) -> None:
+        estimator = self.estimator
+        ctx = estimator.GetMyContextFromRoot(root_context)
+        estimate = estimator.GetOutputPort("contact_estimated").Eval(ctx)
+        self.rows["contact_estimate"].append(np.copy(estimate))
+        if estimate[0] > 0.5 and (not self.candidates or t - self.candidates[-1][0] >= 0.01):
+            points = estimator.GetOutputPort("contact_candidates_estimated").Eval(ctx)
+            self.candidates.append((t, np.copy(points)))
 
     def tool_contact(self) -> dict | None:
         """{"first_s": the tool's first true contact, or None}; None without a tool sensor."""
@@ -321,6 +338,8 @@ def simulate(
             recorder.singularity_events(),
             recorder.tool_contact(),
         )
+    if recorder.estimator is not None:
+        metrics["contact_estimation"] = contact_metrics(built, log, recorder.candidates)
     metrics["interrupted"] = interrupted
     metrics["overrides"] = list(overrides)
     if failure is not None:

@@ -249,6 +249,57 @@ class SafetyConfig:
 
 
 @dataclasses.dataclass
+class ContactEstimationConfig:
+    """Where the arm was pushed, from the observer's residual (controller/contact.py).
+
+    Args:
+        enabled: add the ContactEstimator (off by default: nothing else changes).
+        period: its update period [s], a multiple of time_step.
+        threshold: ‖r‖∞ that starts a contact [N m]; above the residual's noise.
+        release: the contact ends below release × threshold (hysteresis), in (0, 1].
+        isolation_threshold: |r_j| above which joint j counts for isolation [N m].
+        spacing: candidate points about this far apart on the links' collision shapes [m].
+        friction: μ of the friction cone the fitted force stays in (a hand on a link's cover).
+        fit_tolerance: relative fit residual above which the links beyond are tried too.
+        ambiguity_tolerance: candidates within this relative residual of the best fit are
+            reported as fitting about as well.
+    """
+
+    enabled: bool = False
+    period: float = 0.01
+    threshold: float = 1.0
+    release: float = 0.5
+    isolation_threshold: float = 0.005
+    spacing: float = 0.01
+    friction: float = 1.0
+    fit_tolerance: float = 0.05
+    ambiguity_tolerance: float = 0.02
+
+
+def _check_contact_estimation(s: "Scenario") -> None:
+    c = s.contact_estimation
+    steps = c.period / s.time_step
+    if not (np.isfinite(c.period) and c.period > 0 and abs(steps - round(steps)) < 1e-6):
+        raise ConfigError(
+            "contact_estimation.period",
+            c.period,
+            f"a positive multiple of time_step = {s.time_step}",
+        )
+    for key in ("threshold", "isolation_threshold", "spacing"):
+        value = getattr(c, key)
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"contact_estimation.{key}", value, "a positive number")
+    for key in ("friction", "fit_tolerance", "ambiguity_tolerance"):
+        value = getattr(c, key)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"contact_estimation.{key}", value, "a number >= 0")
+    if not (np.isfinite(c.release) and 0 < c.release <= 1):
+        raise ConfigError("contact_estimation.release", c.release, "a number in (0, 1]")
+    if not c.spacing <= 0.1:
+        raise ConfigError("contact_estimation.spacing", c.spacing, "at most 0.1 m")
+
+
+@dataclasses.dataclass
 class Scenario:
     """A whole experiment: robot, tasks in priority order, null space, observer, pushes.
 
@@ -272,6 +323,7 @@ class Scenario:
         robot_errors: how the simulated robot differs from the controller's nominal model
             (masses, payload, friction, rotor inertia); none by default.
         sensing: encoders, velocity estimate and command delay; ideal by default.
+        contact_estimation: the contact link, point and force from r; off by default.
     """
 
     name: str = ""
@@ -294,6 +346,9 @@ class Scenario:
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
     robot_errors: RobotErrorsConfig = dataclasses.field(default_factory=RobotErrorsConfig)
     sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
+    contact_estimation: ContactEstimationConfig = dataclasses.field(
+        default_factory=ContactEstimationConfig
+    )
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -420,6 +475,7 @@ def resolved(scenario: Scenario) -> Scenario:
     _check_safety(s, n)
     validate_robot_errors(s.robot_errors, get_robot(s.robot).links, n)
     _check_sensing(s)
+    _check_contact_estimation(s)
     return s
 
 

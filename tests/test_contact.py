@@ -1,0 +1,235 @@
+"""The contact estimator: surfaces, the constrained fit, isolation, the system, its config."""
+
+import numpy as np
+import pytest
+from pydrake.geometry import Box, Capsule, Cylinder, Sphere
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.analysis import Simulator
+
+from drake_prioctl.controller.contact import (
+    SIZE,
+    ContactEstimator,
+    contact_jacobians_T,
+    fit_forces,
+    isolate,
+    link_surfaces,
+    sample_shape,
+)
+from drake_prioctl.errors import ConfigError
+from drake_prioctl.models import PAPER_Q, make_model_plant
+from drake_prioctl.scenarios import ContactEstimationConfig, load_scenario, resolved
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return make_model_plant(robot="lwr4plus")
+
+
+@pytest.fixture(scope="module")
+def estimator(plant):
+    return ContactEstimator(
+        plant=plant,
+        robot="lwr4plus",
+        config=ContactEstimationConfig(enabled=True),
+    )
+
+
+@pytest.mark.parametrize(
+    "shape, distance",
+    [
+        (Sphere(0.06), lambda p: np.linalg.norm(p, axis=1) - 0.06),
+        (
+            Capsule(0.05, 0.2),
+            lambda p: (
+                np.linalg.norm(p - np.c_[0 * p[:, :2], np.clip(p[:, 2], -0.1, 0.1)], axis=1) - 0.05
+            ),
+        ),
+        (
+            Cylinder(0.04, 0.03),
+            lambda p: np.maximum(np.hypot(p[:, 0], p[:, 1]) - 0.04, np.abs(p[:, 2]) - 0.015),
+        ),
+        (Box(0.1, 0.2, 0.3), lambda p: np.max(np.abs(p) - [0.05, 0.1, 0.15], axis=1)),
+    ],
+)
+def test_samples_lie_on_the_surface_with_outward_normals(shape, distance):
+    """Every sample is on the shape's surface (signed distance 0), its normal is a unit vector
+    pointing out (a step along it leaves the shape, a step against it enters), and the
+    samples cover the surface about `spacing` apart."""
+    p, n = sample_shape(shape, 0.01)
+    assert np.max(np.abs(distance(p))) < 1e-9
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.all(distance(p + 1e-3 * n) > 0) and np.all(distance(p - 1e-3 * n) < 0)
+    # nearest-neighbour distance about the spacing
+    d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p))
+    assert 0.004 < np.median(d.min(axis=1)) < 0.014
+
+
+def test_the_lwr_links_are_sampled_from_their_collision_shapes():
+    """All seven links get candidates, from their capsules, sphere and cylinder."""
+    surfaces = link_surfaces("lwr4plus", 0.01)
+    assert [s.name for s in surfaces] == [f"lwr_{i}_link" for i in range(1, 8)]
+    assert all(len(s.points_B) > 100 for s in surfaces)
+
+
+def test_isolation_is_the_last_significant_joint():
+    """The last joint above its threshold, 1-based; 0 when none is."""
+    assert isolate(np.array([1.0, -2.0, 0.3, 0.01, 0.0, 0.0, 0.0]), 0.05) == 3
+    assert isolate(np.zeros(7), 0.05) == 0
+
+
+def test_contact_jacobian_matches_drake(plant):
+    """Jcᵀ from the body origin's Jacobians equals Drake's translational Jacobian at the point."""
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, np.random.default_rng(0).uniform(-1, 1, 7))
+    body = plant.GetBodyByName("lwr_5_link")
+    world = plant.world_frame()
+    p_B = np.array([0.03, -0.05, 0.1])
+    J = plant.CalcJacobianSpatialVelocity(
+        ctx, JacobianWrtVariable.kV, body.body_frame(), np.zeros(3), world, world
+    )
+    R = body.EvalPoseInWorld(ctx).rotation().matrix()
+    A = contact_jacobians_T(J[3:], J[:3], (R @ p_B)[None])[0]
+    Jv = plant.CalcJacobianTranslationalVelocity(
+        ctx, JacobianWrtVariable.kV, body.body_frame(), p_B, world, world
+    )
+    assert np.allclose(A, Jv.T, atol=1e-12)
+
+
+def test_the_fit_recovers_a_force_in_the_cone_and_stays_in_it():
+    """An exact r = Aᵀf with f inside the friction cone gives f back with no residual; an f
+    outside it gives a force inside the cone that no sampled cone force beats (the QP)."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(2, 7, 3))
+    inward = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    f_in = np.array([0.1, -0.2, 1.0])  # tangential 0.22 < 0.5
+    f, cost = fit_forces(A[0] @ f_in, A[:1], inward[:1], 0.5)
+    assert np.allclose(f[0], f_in, atol=1e-6) and cost[0] < 1e-6
+    r = A[1] @ np.array([1.0, 0.0, 0.2])  # far outside the cone
+    f, cost = fit_forces(r, A[1:], inward[1:], 0.5)
+    assert np.hypot(f[0, 0], f[0, 1]) <= 0.5 * f[0, 2] + 1e-9 and f[0, 2] >= 0
+    for _ in range(2000):
+        a = rng.uniform(0, 0.5)
+        phi = rng.uniform(0, 2 * np.pi)
+        g = rng.uniform(0, 3) * np.array([a * np.cos(phi), a * np.sin(phi), 1.0])
+        assert np.linalg.norm(r - A[1] @ g) >= cost[0] - 2e-2 * np.linalg.norm(r)
+
+
+def _push(plant, ctx, link, index, rng, cone=0.7):
+    """r of a push at sample `index` of a dense surface of `link` (1-based), its world point
+    and force: 10–40 N within `cone` [rad] of the inward normal (40°: inside the estimator's
+    μ = 1 cone)."""
+    s = link_surfaces("lwr4plus", 0.004)[link - 1]
+    body = plant.GetBodyByName(s.name)
+    X = body.EvalPoseInWorld(ctx)
+    inward = -(X.rotation().matrix() @ s.normals_B[index])
+    a = rng.normal(size=3)
+    a -= (a @ inward) * inward
+    a /= np.linalg.norm(a)
+    th = np.arccos(rng.uniform(np.cos(cone), 1.0))  # uniform over the cone
+    F = rng.uniform(10, 40) * (np.cos(th) * inward + np.sin(th) * a)
+    world = plant.world_frame()
+    Jv = plant.CalcJacobianTranslationalVelocity(
+        ctx, JacobianWrtVariable.kV, body.body_frame(), s.points_B[index], world, world
+    )
+    return Jv.T @ F, X @ s.points_B[index], F
+
+
+@pytest.mark.parametrize("link", [5, 6, 7])
+def test_a_push_on_the_forearm_or_wrist_is_found(plant, estimator, link):
+    """On links 5–7 (r has 5–7 components) the link is right, the point within 3 cm and the
+    force within 10 % for most of 12 random surface pushes at q_d."""
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, PAPER_Q)
+    rng = np.random.default_rng(link)
+    n = len(link_surfaces("lwr4plus", 0.004)[link - 1].points_B)
+    hits = 0
+    for _ in range(12):
+        r, p, F = _push(plant, ctx, link, rng.integers(n), rng)
+        e = estimator.estimate(r, np.array(PAPER_Q))
+        err = np.linalg.norm(e.point_W - p)
+        hits += (
+            e.link == link
+            and err < 0.03
+            and np.linalg.norm(e.force_W - F) < 0.1 * np.linalg.norm(F)
+        )
+    assert hits >= 10
+
+
+def test_a_push_on_the_upper_arm_is_ambiguous_and_the_set_holds_it(plant, estimator):
+    """On link 3 (3 components for 5 unknowns) the estimate reports many candidates, and the
+    true point is within 2 cm of one of them in most pushes."""
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, PAPER_Q)
+    rng = np.random.default_rng(33)
+    n = len(link_surfaces("lwr4plus", 0.004)[2].points_B)
+    held = 0
+    for _ in range(12):
+        r, p, _ = _push(plant, ctx, 3, rng.integers(n), rng)
+        e = estimator.estimate(r, np.array(PAPER_Q))
+        assert e.spread_m > 0.02
+        held += np.min(np.linalg.norm(e.candidates_W - p, axis=1)) < 0.02
+    assert held >= 10
+
+
+def test_the_system_detects_with_hysteresis(plant):
+    """Above `threshold` a contact starts; between release × threshold and threshold it stays
+    on; below it, it ends. The outputs carry the estimate and its candidates."""
+    dut = ContactEstimator(plant=plant, robot="lwr4plus", config=ContactEstimationConfig())
+    assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == [
+        "contact_estimated",
+        "contact_candidates_estimated",
+    ]
+    assert [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())] == [
+        "external_torque_estimated",
+        "position_measured",
+    ]
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, PAPER_Q)
+    r, _, _ = _push(plant, ctx, 6, 100, np.random.default_rng(0))
+    r *= 2.0 / np.max(np.abs(r))  # ‖r‖∞ = 2 N m
+    sim = Simulator(dut)
+    context = sim.get_mutable_context()
+    dut.GetInputPort("position_measured").FixValue(context, PAPER_Q)
+    out = dut.GetOutputPort("contact_estimated")
+    for scale, expected in ((0.0, 0.0), (1.0, 1.0), (0.4, 1.0), (0.2, 0.0), (0.4, 0.0)):
+        dut.GetInputPort("external_torque_estimated").FixValue(context, scale * r)
+        sim.AdvanceTo(context.get_time() + 0.02)
+        value = out.Eval(context)
+        assert value.shape == (SIZE,) and value[0] == expected, (scale, value)
+    dut.GetInputPort("external_torque_estimated").FixValue(context, r)
+    sim.AdvanceTo(context.get_time() + 0.02)
+    value = out.Eval(context)
+    e = dut.estimate(r, np.array(PAPER_Q))
+    assert value[1] == e.link and np.allclose(value[2:5], e.point_W) and value[8] < 0.05
+    cands = dut.GetOutputPort("contact_candidates_estimated").Eval(context)
+    assert cands.shape[1] == 3 and np.allclose(cands[0], value[2:5])
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("period", 0.0015),
+        ("threshold", 0.0),
+        ("release", 1.5),
+        ("spacing", 0.5),
+        ("friction", -1.0),
+    ],
+)
+def test_bad_settings_are_refused_naming_the_field(field, value):
+    """Each bad value of contact_estimation is refused with its field and value."""
+    s = load_scenario("case3")
+    setattr(s.contact_estimation, field, value)
+    with pytest.raises(ConfigError, match=f"contact_estimation.{field}"):
+        resolved(s)
+
+
+def test_off_by_default_and_refused_on_a_baseline():
+    """The estimator is off unless asked for, and a baseline (no observer) refuses it."""
+    from drake_prioctl.builder import build_scenario
+
+    s = load_scenario("case3")
+    assert not s.contact_estimation.enabled
+    s.contact_estimation.enabled = True
+    s.controller = "osc"
+    with pytest.raises(ConfigError, match="contact_estimation.enabled"):
+        build_scenario(s)
