@@ -359,6 +359,61 @@ def levels_benchmark(max_levels: int, samples: int = 400) -> dict:
     return {"levels": rows, "us_per_level": round(slope, 1)}
 
 
+def contact_estimator_cost(samples: int = 20, seed: int = 0) -> dict:
+    """The ContactEstimator's update on the LWR at q_d for exact residuals of surface pushes on
+    links 3–7 (its default settings): the median update per link [µs] and, over all, the
+    median, p99 and the cost per 1 ms tick at its default period (the update / the ticks
+    between updates)."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from drake_prioctl.controller.contact import ContactEstimator
+    from drake_prioctl.models import PAPER_Q, make_model_plant
+    from drake_prioctl.scenarios import ContactEstimationConfig
+
+    config = ContactEstimationConfig(enabled=True)
+    plant = make_model_plant(robot="lwr4plus")
+    estimator = ContactEstimator(plant=plant, robot="lwr4plus", config=config)
+    ctx = plant.CreateDefaultContext()
+    q = np.asarray(PAPER_Q)
+    plant.SetPositions(ctx, q)
+    world = plant.world_frame()
+    rng = np.random.default_rng(seed)
+    per_link, every = {}, []
+    for k in range(3, 8):
+        body = plant.GetBodyByName(estimator.links[k - 1])
+        surface = estimator._surfaces[k - 1]
+        times = []
+        for _ in range(samples):
+            i = rng.integers(len(surface.points_B))
+            R = body.EvalPoseInWorld(ctx).rotation().matrix()
+            f = -(R @ surface.normals_B[i]) * 20.0 + rng.normal(scale=5.0, size=3)
+            Jv = plant.CalcJacobianTranslationalVelocity(
+                ctx, JacobianWrtVariable.kV, body.body_frame(), surface.points_B[i], world, world
+            )
+            r = Jv.T @ f
+            t0 = time.perf_counter()
+            estimator.estimate(r, q)
+            times.append(time.perf_counter() - t0)
+        per_link[estimator.links[k - 1]] = round(float(np.median(times)) * 1e6)
+        every += times
+    ticks = round(config.period / 1e-3)
+    return {
+        "update_us_by_link": per_link,
+        "update_us_median": round(float(np.median(every)) * 1e6),
+        "update_us_p99": round(float(np.percentile(every, 99)) * 1e6),
+        "period_s": config.period,
+        "per_tick_us": round(float(np.median(every)) * 1e6 / ticks, 1),
+    }
+
+
+def format_contact(c: dict) -> str:
+    return (
+        f"contact estimator (links 3-7, off by default): update median {c['update_us_median']} us, "
+        f"p99 {c['update_us_p99']} us, every {c['period_s'] * 1e3:g} ms: {c['per_tick_us']} us "
+        f"per 1 ms tick; by link {c['update_us_by_link']}"
+    )
+
+
 def format_case(b: CaseBench) -> str:
     return (
         f"{b.scenario}: cpu_ratio_vs_idc {b.cpu_ratio_vs_idc:.2f} ({b.cpu_s:.2f} s vs "

@@ -192,7 +192,9 @@ def build_scenario(scenario: Scenario, *, meshcat=None) -> BuiltScenario:
         from drake_prioctl.world.visualization import add_visualization
 
         meshcat = meshcat() if callable(meshcat) else meshcat
-        systems.update(add_visualization(builder, station, meshcat))
+        estimator = systems.get("contact_estimator")
+        estimate = estimator.GetOutputPort("contact_estimated") if estimator else None
+        systems.update(add_visualization(builder, station, meshcat, estimate))
     diagram = builder.Build()
     diagram.set_name(s.name or "scenario")
     built = BuiltScenario(s, diagram, station.plant, station, controller, systems, meshcat)

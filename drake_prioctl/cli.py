@@ -318,7 +318,14 @@ def cmd_diagram(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from drake_prioctl.bench import bench_case, format_case, levels_benchmark, write_json
+    from drake_prioctl.bench import (
+        bench_case,
+        contact_estimator_cost,
+        format_case,
+        format_contact,
+        levels_benchmark,
+        write_json,
+    )
     from drake_prioctl.scenarios import scenario_names
 
     out: dict = {"machine": _machine()}
@@ -339,6 +346,8 @@ def cmd_bench(args) -> int:
             print(format_case(b), flush=True)
             out["cases"].append(dataclasses.asdict(b))
         print("targets: cpu_ratio_vs_idc <= 2.5 (case3), <= 1.5 (case1); p99 <= 2 x median")
+        out["contact_estimator"] = contact_estimator_cost()
+        print(format_contact(out["contact_estimator"]))
     if args.json:
         write_json(args.json, out)
     return 0

@@ -21,6 +21,7 @@ again (a lost worker looks like an error), and the file is rewritten with one ro
 
 import csv
 import itertools
+import json
 import math
 import os
 import sys
@@ -47,6 +48,16 @@ HOLD_COLUMNS = ("outcome", "peak_error_after", "onset_s", "engaged_s")
 HOLD_KEYS = {"level": 1, "after": 1.0, "tolerance": 1e-3, "catch_within": 0.1}
 #: Columns after the task peaks: the worker's time for the point and its simulation's.
 TIME_COLUMNS = ("point_wall_s", "simulation_wall_s")
+#: A contact campaign's columns: its first push as the ContactEstimator found it.
+CONTACT_COLUMNS = (
+    "contact.link",
+    "contact.true_link",
+    "contact.point_error_m",
+    "contact.force_error_rel",
+    "contact.fit_residual",
+    "contact.ambiguous",
+    "contact.truth_in_candidates",
+)
 
 
 class Sweep:
@@ -71,11 +82,14 @@ class Sweep:
         #: Each task's kind, by name, in level order.
         self.kinds = {t.name: t.kind for level in resolved(scenario).levels for t in level.tasks}
         self.tasks = list(self.kinds)
+        #: With the contact estimator on, each point's first push as found (CONTACT_COLUMNS).
+        self.contact = scenario.contact_estimation.enabled
 
     def columns(self) -> list[str]:
         peaks = [f"{name}.peak_error_during_pushes" for name in self.tasks]
         judged = HOLD_COLUMNS if self.hold else ()
-        return [*self.paths, *FIXED_COLUMNS, *peaks, *judged, *TIME_COLUMNS]
+        contact = CONTACT_COLUMNS if self.contact else ()
+        return [*self.paths, *FIXED_COLUMNS, *peaks, *judged, *contact, *TIME_COLUMNS]
 
     def points(self) -> list[tuple[tuple, str]]:
         """Every (combination of grid values, controller)."""
@@ -226,6 +240,11 @@ def run_point(scenario_yaml: str, assignments: list, controller: str, duration, 
         "point_wall_s": time.perf_counter() - t0,
         "simulation_wall_s": metrics["wall_s"],
     }
+    if metrics.get("contact_estimation") and scenario.pushes:
+        from drake_prioctl.analysis.contact_metrics import per_push
+
+        found = per_push(metrics["contact_estimation"]["events"], scenario.pushes[:1])[0]
+        result["contact"] = {c: found.get(c.split(".", 1)[1]) for c in CONTACT_COLUMNS}
     if hold:
         error = np.linalg.norm(log[f"error_level_{hold['level']}"], axis=1)
         result.update(judge(log["t"], error, metrics["safety"]["events"], **hold))
@@ -241,6 +260,13 @@ def _error_result(error: Exception, wall: float) -> dict:
         "point_wall_s": wall,
         "simulation_wall_s": 0.0,
     }
+
+
+def _contact_cell(value) -> str:
+    """A contact value as a CSV cell: empty for none, True/False, a name or a number."""
+    if value is None:
+        return ""
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
 def _cell(value) -> str:
@@ -400,6 +426,9 @@ def run_sweep(
                         row[f"{name}.peak_error_during_pushes"] = "" if peak is None else peak
                     if sweep.hold:
                         row.update({c: _cell(result.get(c)) for c in HOLD_COLUMNS})
+                    if sweep.contact:
+                        found = result.get("contact", {})
+                        row.update({c: _contact_cell(found.get(c)) for c in CONTACT_COLUMNS})
                     row.update({c: f"{result[c]:.3f}" for c in TIME_COLUMNS})
                     writer.writerow(row)
                     f.flush()
@@ -422,9 +451,32 @@ def run_sweep(
     summary["wall_s"] = wall
     summary["points_per_minute"] = 60.0 * len(todo) / wall if wall > 0 else 0.0
     summary["maps"] = [str(p) for p in write_maps(sweep, list(rows.values()), out)]
+    if sweep.contact:
+        summary["contact_by_link"] = contact_summary(list(rows.values()), out)
     if sweep.hold:
         summary["outcomes"] = outcome_counts(list(rows.values()))
         summary["maps"].append(str(write_outcome_map(sweep, list(rows.values()), out)))
+    return summary
+
+
+def contact_summary(rows: list[dict], out: Path) -> dict:
+    """The summary by link of a contact campaign's ok rows, also written to
+    out/contact_by_link.json."""
+    from drake_prioctl.analysis.contact_metrics import summary_by_link
+
+    found = []
+    for row in rows:
+        if row.get("status") != "ok" or not row.get("contact.true_link"):
+            continue
+        value = {c.split(".", 1)[1]: row.get(c, "") for c in CONTACT_COLUMNS}
+        for key in ("point_error_m", "force_error_rel", "fit_residual"):
+            value[key] = float(value[key]) if value[key] not in ("", "None") else None
+        for key in ("ambiguous", "truth_in_candidates"):
+            value[key] = value[key] == "True"
+        value["missed"] = value["point_error_m"] is None  # no contact found during the push
+        found.append(value)
+    summary = summary_by_link(found)
+    (out / "contact_by_link.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 

@@ -233,3 +233,43 @@ def test_off_by_default_and_refused_on_a_baseline():
     s.controller = "osc"
     with pytest.raises(ConfigError, match="contact_estimation.enabled"):
         build_scenario(s)
+
+
+def test_the_replay_draws_the_estimated_force_while_in_contact():
+    """The estimate's arrow appears at the estimated point when a contact is reported and is
+    hidden otherwise (it reads the vector by its layout, without importing the controller)."""
+    from pydrake.geometry import Meshcat
+
+    from drake_prioctl.world.visualization import ESTIMATE_PATH, EstimateArrow
+
+    meshcat = Meshcat()
+    dut = EstimateArrow(size=SIZE, meshcat=meshcat)
+    context = dut.CreateDefaultContext()
+    value = np.zeros(SIZE)
+    dut.GetInputPort("contact_estimated").FixValue(context, value)
+    dut.ForcedPublish(context)
+    hidden = meshcat._GetPackedProperty(ESTIMATE_PATH, "visible")
+    value[:8] = [1.0, 5.0, 0.1, 0.2, 0.3, 0.0, 20.0, 0.0]
+    dut.GetInputPort("contact_estimated").FixValue(context, value)
+    dut.ForcedPublish(context)
+    shown = meshcat._GetPackedProperty(ESTIMATE_PATH, "visible")
+    assert hidden != shown
+    pose = meshcat._GetPackedTransform(ESTIMATE_PATH)
+    assert len(pose) > 0 and meshcat.HasPath(f"{ESTIMATE_PATH}/shaft/cylinder")
+
+
+def test_the_normal_equations_match_the_contact_jacobians():
+    """G and b from the 6-D form equal AᵀA and Aᵀr of the candidates' Jcᵀ."""
+    from drake_prioctl.controller.contact import normal_equations
+
+    rng = np.random.default_rng(5)
+    Jv, Jw, d, r = (
+        rng.normal(size=(3, 7)),
+        rng.normal(size=(3, 7)),
+        rng.normal(size=(9, 3)),
+        rng.normal(size=7),
+    )
+    A = contact_jacobians_T(Jv, Jw, d)
+    G, b = normal_equations(r, Jv, Jw, d)
+    assert np.allclose(G, np.swapaxes(A, 1, 2) @ A, atol=1e-12)
+    assert np.allclose(b, np.einsum("nvi,v->ni", A, r), atol=1e-12)

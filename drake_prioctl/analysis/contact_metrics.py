@@ -141,3 +141,38 @@ def contact_metrics(built, log: dict, candidates) -> dict | None:
         log["t"], log["contact_estimate"], candidates, log["q"], pushes, built.plant, links
     )
     return {"events": events, "by_link": summary_by_link(per_push(events, pushes))}
+
+
+def contact_figure(events: list[dict]):
+    """contact_forces.png: per detected contact, the estimated force's world components beside
+    the true push's, with the link found and the true one in the label."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(events)), 3.2), layout="constrained")
+    width = 0.13
+    for i, e in enumerate(events):
+        for j in range(3):
+            x = i + (j - 1) * 2.2 * width
+            ax.bar(x - width / 2, e["force_W"][j], width, color=f"C{j}")
+            if "true_force_W" in e:
+                ax.bar(
+                    x + width / 2,
+                    e["true_force_W"][j],
+                    width,
+                    color=f"C{j}",
+                    alpha=0.35,
+                    hatch="//",
+                )
+    labels = [
+        f"{e['start']:.1f} s\n{(e['link'] or '-').replace('_link', '')}"
+        f" ({(e.get('true_link') or '-').replace('_link', '')})"
+        for e in events
+    ]
+    ax.set_xticks(range(len(events)), labels, fontsize=8)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_ylabel("force [N]")
+    ax.set_title("estimated (solid) and true (hatched) force, x y z; link found (true)", fontsize=9)
+    return fig

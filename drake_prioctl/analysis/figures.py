@@ -340,6 +340,11 @@ def write_figures(metrics: dict, log: dict, out_dir: Path) -> list[Path]:
             continue
         paths.append(out_dir / name)
         _save(make(metrics, log), paths[-1])
+    if (metrics.get("contact_estimation") or {}).get("events"):
+        from drake_prioctl.analysis.contact_metrics import contact_figure
+
+        paths.append(out_dir / "contact_forces.png")
+        _save(contact_figure(metrics["contact_estimation"]["events"]), paths[-1])
     return paths
 
 

@@ -158,15 +158,44 @@ def isolate(r: np.ndarray, threshold: np.ndarray) -> int:
     return int(significant[-1]) + 1 if significant.size else 0
 
 
+def _cross_matrices(d: np.ndarray) -> np.ndarray:
+    """[d]× of each row of d (n, 3), as (n, 3, 3)."""
+    cross = np.zeros((len(d), 3, 3))
+    cross[:, 0, 1], cross[:, 0, 2] = -d[:, 2], d[:, 1]
+    cross[:, 1, 0], cross[:, 1, 2] = d[:, 2], -d[:, 0]
+    cross[:, 2, 0], cross[:, 2, 1] = -d[:, 1], d[:, 0]
+    return cross
+
+
 def contact_jacobians_T(Jv: np.ndarray, Jw: np.ndarray, d_W: np.ndarray) -> np.ndarray:
     """Jcᵀ of points at offsets d_W (n, 3) from a body origin whose translational and angular
     Jacobians in world are Jv, Jw (3, nv): Jcᵀ f = Jvᵀ f + Jwᵀ (d × f), as (n, nv, 3)."""
-    # d × f = [d]× f, so Jcᵀ = Jvᵀ + Jwᵀ [d]×.
-    cross = np.zeros((len(d_W), 3, 3))
-    cross[:, 0, 1], cross[:, 0, 2] = -d_W[:, 2], d_W[:, 1]
-    cross[:, 1, 0], cross[:, 1, 2] = d_W[:, 2], -d_W[:, 0]
-    cross[:, 2, 0], cross[:, 2, 1] = -d_W[:, 1], d_W[:, 0]
-    return Jv.T[None] + np.einsum("vk,nkj->nvj", Jw.T, cross)
+    return Jv.T[None] + Jw.T[None] @ _cross_matrices(d_W)  # d × f = [d]× f
+
+
+def normal_equations(
+    r: np.ndarray, Jv: np.ndarray, Jw: np.ndarray, d_W: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """G = AᵀA (n, 3, 3) and b = Aᵀr (n, 3) of A = Jcᵀ at the offsets d_W, without forming A:
+    A = Jᵀ B with J = [Jw; Jv] (6, nv) and B = [[d]×; I], so G = Bᵀ (J Jᵀ) B and b = Bᵀ J r
+    — a 6×6 product per link and 3×3 ones per candidate (a few times faster)."""
+    H_ww, H_wv, H_vv = Jw @ Jw.T, Jw @ Jv.T, Jv @ Jv.T
+    g_w, g_v = Jw @ r, Jv @ r
+    C = _cross_matrices(d_W)
+    CT = np.swapaxes(C, 1, 2)
+    n = len(d_W)
+    # (n, 3, 3) times a fixed 3×3 as one product; batches of 3×3 by broadcasting (numpy's
+    # batched matmul is slow on tiny matrices).
+    CT_Hww = (CT.reshape(-1, 3) @ H_ww).reshape(n, 3, 3)
+    CT_Hwv = (CT.reshape(-1, 3) @ H_wv).reshape(n, 3, 3)
+    G = _bmm(CT_Hww, C) + CT_Hwv + np.swapaxes(CT_Hwv, 1, 2) + H_vv
+    b = g_v + np.cross(g_w, d_W)  # [d]×ᵀ g_w = g_w × d
+    return G, b
+
+
+def _bmm(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """X @ Y for batches of 3×3 matrices (n, 3, 3)."""
+    return np.sum(X[:, :, :, None] * Y[:, None, :, :], axis=2)
 
 
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -182,21 +211,27 @@ def fit_forces(
     """For each candidate i, f_i = argmin ‖r − A_i f‖ over the friction cone about the inward
     normal (|f_t| ≤ μ f_n, f_n ≥ 0), and its residual norm ‖r − A_i f_i‖.
 
-    A: (n, nv, 3) the candidates' Jcᵀ; inward: (n, 3) unit normals into the surface. A convex
-    QP per candidate: the unconstrained optimum when it lies in the cone, else the best of
-    `RAYS` rays on the cone's boundary (where the optimum then lies) or no force at all.
-    """
-    G = np.einsum("nvi,nvj->nij", A, A)  # (n, 3, 3)
-    b = np.einsum("nvi,v->ni", A, r)  # (n, 3)
+    A: (n, nv, 3) the candidates' Jcᵀ; inward: (n, 3) unit normals into the surface."""
+    G = np.swapaxes(A, 1, 2) @ A
+    b = (np.swapaxes(A, 1, 2) @ r[:, None])[..., 0]
+    return fit_normal_equations(G, b, float(r @ r), inward, mu)
+
+
+def fit_normal_equations(
+    G: np.ndarray, b: np.ndarray, rr: float, inward: np.ndarray, mu: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """`fit_forces` from G = AᵀA, b = Aᵀr and rr = ‖r‖². A convex QP per candidate: the
+    unconstrained optimum when it lies in the cone, else the best of `RAYS` rays on the cone's
+    boundary (where the optimum then lies) or no force at all."""
     # A relative ridge keeps links with fewer than 3 informative joints from huge forces.
     G_reg = G + 1e-9 * (np.trace(G, axis1=1, axis2=2)[:, None, None] + 1e-12) * np.eye(3)[None]
     f = np.linalg.solve(G_reg, b[..., None])[..., 0]
-    fn = np.einsum("ni,ni->n", f, inward)
+    fn = np.sum(f * inward, axis=1)
     ft = np.linalg.norm(f - fn[:, None] * inward, axis=1)
     inside = (fn >= 0) & (ft <= mu * fn + 1e-12)
-    rr = float(r @ r)
     # ‖r − A f‖² = ‖r‖² − 2 bᵀf + fᵀG f.
-    cost = rr - 2 * np.einsum("ni,ni->n", b, f) + np.einsum("ni,nij,nj->n", f, G, f)
+    Gf = np.sum(G * f[:, None, :], axis=2)
+    cost = rr - 2 * np.sum(b * f, axis=1) + np.sum(f * Gf, axis=1)
     out = ~inside
     if np.any(out):
         n_out, G_out, b_out = inward[out], G[out], b[out]
@@ -205,8 +240,9 @@ def fit_forces(
         rays = n_out[:, None] + mu * (
             np.cos(angle)[None, :, None] * u[:, None] + np.sin(angle)[None, :, None] * w[:, None]
         )  # (m, RAYS, 3)
-        eb = np.einsum("mki,mi->mk", rays, b_out)
-        eGe = np.einsum("mki,mij,mkj->mk", rays, G_out, rays)
+        eb = np.sum(rays * b_out[:, None, :], axis=2)
+        G_rays = np.sum(G_out[:, None, :, :] * rays[:, :, None, :], axis=3)  # (m, RAYS, 3)
+        eGe = np.sum(G_rays * rays, axis=2)
         gain = np.where(eb > 0, eb * eb / np.maximum(eGe, 1e-300), 0.0)  # cost drop on each ray
         best = np.argmax(gain, axis=1)
         rows = np.arange(len(best))
@@ -257,8 +293,8 @@ def estimate_on_links(
         if len(surface.points_B) == 0:
             continue
         d_W = surface.points_B @ R_WL.T
-        A = contact_jacobians_T(Jv, Jw, d_W)
-        f, cost = fit_forces(r, A, -(surface.normals_B @ R_WL.T), mu)
+        G, b = normal_equations(r, Jv, Jw, d_W)
+        f, cost = fit_normal_equations(G, b, norm * norm, -(surface.normals_B @ R_WL.T), mu)
         all_p.append(d_W + p_WL)
         all_f.append(f)
         all_c.append(cost / norm)

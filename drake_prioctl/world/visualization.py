@@ -87,9 +87,56 @@ class PushArrows(LeafSystem):
         return EventStatus.Succeeded()
 
 
-def add_visualization(builder: DiagramBuilder, station, meshcat: Meshcat) -> dict:
+ESTIMATE_PATH = "/contact_estimated"
+
+
+class EstimateArrow(LeafSystem):
+    """Draws the contact estimator's force as an arrow (cyan) at its point, beside the true
+    push's (magenta), while it reports a contact; length ∝ force, as the pushes' arrows.
+
+    It reads a `contact_estimated` vector by its layout — [in_contact, link, point_W (3),
+    force_W (3), …] (controller/contact.py) — so the world imports nothing of the controller.
+    """
+
+    def __init__(self, *, size: int, meshcat: Meshcat, period: float = 1.0 / 32):
+        super().__init__()
+        self._meshcat = meshcat
+        self._input = self.DeclareVectorInputPort("contact_estimated", size)
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+        self.DeclareForcedPublishEvent(self._publish)
+        colour = Rgba(0.1, 0.8, 0.9, 1.0)
+        # A unit shaft in a frame that is scaled along z: Meshcat records poses and
+        # properties over time, not new shapes, so the length is the frame's scale.
+        meshcat.SetObject(f"{ESTIMATE_PATH}/shaft/cylinder", Cylinder(0.008, 1.0), colour)
+        meshcat.SetTransform(f"{ESTIMATE_PATH}/shaft/cylinder", RigidTransform([0, 0, -0.5]))
+        meshcat.SetTransform(f"{ESTIMATE_PATH}/shaft", RigidTransform([0, 0, -0.04]))
+        meshcat.SetObject(f"{ESTIMATE_PATH}/head", MeshcatCone(0.04, 0.02, 0.02), colour)
+        meshcat.SetTransform(
+            f"{ESTIMATE_PATH}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi))
+        )
+        meshcat.SetProperty(ESTIMATE_PATH, "visible", False)
+
+    def _publish(self, context: Context) -> EventStatus:
+        value = self._input.Eval(context)
+        t = context.get_time()
+        force = value[5:8]
+        magnitude = float(np.linalg.norm(force))
+        on = bool(value[0] > 0.5 and magnitude > 1e-9)
+        self._meshcat.SetProperty(ESTIMATE_PATH, "visible", on, t)
+        if on:
+            length = max(magnitude / NEWTONS_PER_METRE - 0.04, 0.01)
+            self._meshcat.SetProperty(f"{ESTIMATE_PATH}/shaft", "scale", [1.0, 1.0, length], t)
+            R = RotationMatrix.MakeFromOneVector(force / magnitude, 2)
+            self._meshcat.SetTransform(ESTIMATE_PATH, RigidTransform(R, value[2:5]), t)
+        return EventStatus.Succeeded()
+
+
+def add_visualization(
+    builder: DiagramBuilder, station, meshcat: Meshcat, contact_estimated=None
+) -> dict:
     """Illustration geometry, contact forces and push arrows on `meshcat`, read from the
-    exported ports of `station` (a SimulatedRobot in `builder`)."""
+    exported ports of `station` (a SimulatedRobot in `builder`); with `contact_estimated` (the
+    ContactEstimator's output port), the estimated force's arrow too."""
     query = station.GetOutputPort("query_object")
     visualizer = MeshcatVisualizer.AddToBuilder(
         builder, query, meshcat, MeshcatVisualizerParams(role=Role.kIllustration)
@@ -106,4 +153,11 @@ def add_visualization(builder: DiagramBuilder, station, meshcat: Meshcat) -> dic
         PushArrows(plant=station.plant, pushes=station.pushes.pushes, meshcat=meshcat),
     )
     builder.Connect(station.GetOutputPort("state_true"), arrows.GetInputPort("state"))
-    return {"visualizer": visualizer, "push_arrows": arrows}
+    systems = {"visualizer": visualizer, "push_arrows": arrows}
+    if contact_estimated is not None:
+        estimate = builder.AddNamedSystem(
+            "estimate_arrow", EstimateArrow(size=contact_estimated.size(), meshcat=meshcat)
+        )
+        builder.Connect(contact_estimated, estimate.GetInputPort("contact_estimated"))
+        systems["estimate_arrow"] = estimate
+    return systems
