@@ -263,6 +263,7 @@ class ContactEstimationConfig:
         fit_tolerance: relative fit residual above which the links beyond are tried too.
         ambiguity_tolerance: candidates within this relative residual of the best fit are
             reported as fitting about as well.
+        max_force: the largest force a fit may give [N] (a push by hand).
     """
 
     enabled: bool = False
@@ -274,6 +275,7 @@ class ContactEstimationConfig:
     friction: float = 1.0
     fit_tolerance: float = 0.05
     ambiguity_tolerance: float = 0.02
+    max_force: float = 200.0
 
 
 def _check_contact_estimation(s: "Scenario") -> None:
@@ -285,7 +287,7 @@ def _check_contact_estimation(s: "Scenario") -> None:
             c.period,
             f"a positive multiple of time_step = {s.time_step}",
         )
-    for key in ("threshold", "isolation_threshold", "spacing"):
+    for key in ("threshold", "isolation_threshold", "spacing", "max_force"):
         value = getattr(c, key)
         if not (np.isfinite(value) and value > 0):
             raise ConfigError(f"contact_estimation.{key}", value, "a positive number")

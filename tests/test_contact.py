@@ -273,3 +273,25 @@ def test_the_normal_equations_match_the_contact_jacobians():
     G, b = normal_equations(r, Jv, Jw, d)
     assert np.allclose(G, np.swapaxes(A, 1, 2) @ A, atol=1e-12)
     assert np.allclose(b, np.einsum("nvi,v->ni", A, r), atol=1e-12)
+
+
+def test_a_near_base_residual_gives_a_bounded_force(plant, estimator):
+    """Case III's first push, on joint 3's axis, leaves r on joints 1–2 only; at its ramp's
+    start (r on joint 1 alone, as logged at 1.09 s) a candidate whose force has almost no
+    moment needed 10⁵ N: every fit stays within max_force (200 N) and finite."""
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, PAPER_Q)
+    body = plant.GetBodyByName("lwr_3_link")
+    world = plant.world_frame()
+    Jv = plant.CalcJacobianTranslationalVelocity(
+        ctx, JacobianWrtVariable.kV, body.body_frame(), [0.0, 0.0, 0.12], world, world
+    )
+    r = Jv.T @ np.array([10.0, 20.0, 0.0])  # at the point on joint 3's axis: r_3 = 0
+    assert abs(r[1]) > 1.0 and np.allclose(r[2:], 0.0, atol=1e-9)
+    e = estimator.estimate(r, np.array(PAPER_Q))
+    assert e.link == 2
+    assert np.all(np.isfinite(e.force_W)) and np.linalg.norm(e.force_W) <= 200.0 + 1e-9
+    e = estimator.estimate(np.r_[-1.2, 2e-4, np.zeros(5)], np.array(PAPER_Q))  # the logged r
+    assert e.link == 1
+    assert np.all(np.isfinite(e.force_W)) and np.linalg.norm(e.force_W) <= 200.0 + 1e-9
+    assert 0.0 <= e.fit_residual <= 1.0

@@ -92,10 +92,13 @@ def contact_events(
     return events
 
 
-def per_push(events: list[dict], pushes) -> list[dict]:
-    """For each push, the event whose truth it is (the longest one), or a miss."""
+def per_push(events: list[dict], pushes, t_end: float = np.inf) -> list[dict]:
+    """For each push that reached full strength by `t_end` (the run's end), the event whose
+    truth it is (the longest one), or a miss."""
     rows = []
     for push in pushes:
+        if push.start + push.ramp > t_end:
+            continue
         mine = [
             e
             for e in events
@@ -140,7 +143,8 @@ def contact_metrics(built, log: dict, candidates) -> dict | None:
     events = contact_events(
         log["t"], log["contact_estimate"], candidates, log["q"], pushes, built.plant, links
     )
-    return {"events": events, "by_link": summary_by_link(per_push(events, pushes))}
+    rows = per_push(events, pushes, float(log["t"][-1]))
+    return {"events": events, "by_link": summary_by_link(rows)}
 
 
 def contact_figure(events: list[dict]):

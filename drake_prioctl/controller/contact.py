@@ -206,7 +206,7 @@ def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_forces(
-    r: np.ndarray, A: np.ndarray, inward: np.ndarray, mu: float
+    r: np.ndarray, A: np.ndarray, inward: np.ndarray, mu: float, max_force: float = np.inf
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each candidate i, f_i = argmin ‖r − A_i f‖ over the friction cone about the inward
     normal (|f_t| ≤ μ f_n, f_n ≥ 0), and its residual norm ‖r − A_i f_i‖.
@@ -214,15 +214,21 @@ def fit_forces(
     A: (n, nv, 3) the candidates' Jcᵀ; inward: (n, 3) unit normals into the surface."""
     G = np.swapaxes(A, 1, 2) @ A
     b = (np.swapaxes(A, 1, 2) @ r[:, None])[..., 0]
-    return fit_normal_equations(G, b, float(r @ r), inward, mu)
+    return fit_normal_equations(G, b, float(r @ r), inward, mu, max_force)
 
 
 def fit_normal_equations(
-    G: np.ndarray, b: np.ndarray, rr: float, inward: np.ndarray, mu: float
+    G: np.ndarray,
+    b: np.ndarray,
+    rr: float,
+    inward: np.ndarray,
+    mu: float,
+    max_force: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
     """`fit_forces` from G = AᵀA, b = Aᵀr and rr = ‖r‖². A convex QP per candidate: the
     unconstrained optimum when it lies in the cone, else the best of `RAYS` rays on the cone's
-    boundary (where the optimum then lies) or no force at all."""
+    boundary (where the optimum then lies) or no force at all; a force above `max_force` [N]
+    is scaled down to it."""
     # A relative ridge keeps links with fewer than 3 informative joints from huge forces.
     G_reg = G + 1e-9 * (np.trace(G, axis1=1, axis2=2)[:, None, None] + 1e-12) * np.eye(3)[None]
     f = np.linalg.solve(G_reg, b[..., None])[..., 0]
@@ -243,14 +249,28 @@ def fit_normal_equations(
         eb = np.sum(rays * b_out[:, None, :], axis=2)
         G_rays = np.sum(G_out[:, None, :, :] * rays[:, :, None, :], axis=3)  # (m, RAYS, 3)
         eGe = np.sum(G_rays * rays, axis=2)
-        gain = np.where(eb > 0, eb * eb / np.maximum(eGe, 1e-300), 0.0)  # cost drop on each ray
+        # A ray in G's null space (a link with fewer than 3 informative joints) moves nothing:
+        # no gain, rather than 0/0. The gain never exceeds ‖r‖² (Cauchy–Schwarz).
+        floor = 1e-12 * (np.trace(G_out, axis1=1, axis2=2)[:, None] + 1e-300)
+        useful = (eb > 0) & (eGe > floor)
+        eGe = np.where(useful, eGe, 1.0)
+        gain = np.where(useful, np.minimum(eb * eb / eGe, rr), 0.0)  # cost drop on each ray
         best = np.argmax(gain, axis=1)
         rows = np.arange(len(best))
-        scale = np.where(
-            eb[rows, best] > 0, eb[rows, best] / np.maximum(eGe[rows, best], 1e-300), 0
-        )
+        scale = np.where(useful[rows, best], eb[rows, best] / eGe[rows, best], 0.0)
         f[out] = scale[:, None] * rays[rows, best]
         cost[out] = rr - gain[rows, best]
+    magnitude = np.linalg.norm(f, axis=1)
+    big = magnitude > max_force
+    if np.any(big):
+        # A direction nearly without moment needs a huge force to explain r (on links with
+        # fewer than 3 informative joints): cap it, along its direction, with its cost there.
+        e = f[big] / magnitude[big, None]
+        Ge = np.sum(G[big] * e[:, None, :], axis=2)
+        f[big] = max_force * e
+        cost[big] = (
+            rr - 2 * max_force * np.sum(b[big] * e, axis=1) + max_force**2 * np.sum(e * Ge, axis=1)
+        )
     return f, np.sqrt(np.maximum(cost, 0.0))
 
 
@@ -281,6 +301,7 @@ def estimate_on_links(
     links: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     mu: float,
     tolerance: float,
+    max_force: float = np.inf,
 ) -> ContactEstimate:
     """The best candidate over `links`, each (index, origin p_WL, R_WL, Jv, Jw, surface) with
     surface a LinkSurface; `tolerance` the relative residual within which a candidate fits
@@ -294,7 +315,8 @@ def estimate_on_links(
             continue
         d_W = surface.points_B @ R_WL.T
         G, b = normal_equations(r, Jv, Jw, d_W)
-        f, cost = fit_normal_equations(G, b, norm * norm, -(surface.normals_B @ R_WL.T), mu)
+        inward = -(surface.normals_B @ R_WL.T)
+        f, cost = fit_normal_equations(G, b, norm * norm, inward, mu, max_force)
         all_p.append(d_W + p_WL)
         all_f.append(f)
         all_c.append(cost / norm)
@@ -381,14 +403,10 @@ class ContactEstimator(LeafSystem):
             return (i + 1, X.translation(), X.rotation().matrix(), J[3:], J[:3], self._surfaces[i])
 
         c = self._config
-        best = estimate_on_links(r, [link(k - 1)], c.friction, c.ambiguity_tolerance)
+        fit = (c.friction, c.ambiguity_tolerance, c.max_force)
+        best = estimate_on_links(r, [link(k - 1)], *fit)
         if best.fit_residual > c.fit_tolerance and k < len(self._bodies):
-            beyond = estimate_on_links(
-                r,
-                [link(i) for i in range(k - 1, len(self._bodies))],
-                c.friction,
-                c.ambiguity_tolerance,
-            )
+            beyond = estimate_on_links(r, [link(i) for i in range(k - 1, len(self._bodies))], *fit)
             if beyond.fit_residual < best.fit_residual:
                 best = beyond
         return best

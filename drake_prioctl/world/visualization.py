@@ -121,7 +121,7 @@ class EstimateArrow(LeafSystem):
         t = context.get_time()
         force = value[5:8]
         magnitude = float(np.linalg.norm(force))
-        on = bool(value[0] > 0.5 and magnitude > 1e-9)
+        on = bool(value[0] > 0.5 and np.isfinite(magnitude) and magnitude > 1e-9)
         self._meshcat.SetProperty(ESTIMATE_PATH, "visible", on, t)
         if on:
             length = max(magnitude / NEWTONS_PER_METRE - 0.04, 0.01)
