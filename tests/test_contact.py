@@ -295,3 +295,60 @@ def test_a_near_base_residual_gives_a_bounded_force(plant, estimator):
     assert e.link == 1
     assert np.all(np.isfinite(e.force_W)) and np.linalg.norm(e.force_W) <= 200.0 + 1e-9
     assert 0.0 <= e.fit_residual <= 1.0
+
+
+def test_the_summary_by_link_counts_misses_and_reads_sweep_rows(tmp_path):
+    """A campaign's rows (CSV text) give the rates by true link: a push never detected counts
+    as not isolated, and the medians come from the found ones."""
+    from drake_prioctl.sweep import contact_summary
+
+    def row(link, true, err, ambiguous="False", held="True"):
+        return {
+            "status": "ok",
+            "contact.link": link,
+            "contact.true_link": true,
+            "contact.point_error_m": err,
+            "contact.force_error_rel": "0.1" if err else "",
+            "contact.fit_residual": "0.01" if err else "",
+            "contact.ambiguous": ambiguous if err else "",
+            "contact.truth_in_candidates": held if err else "",
+        }
+
+    rows = [
+        row("lwr_6_link", "lwr_6_link", "0.01"),
+        row("lwr_6_link", "lwr_6_link", "0.03"),
+        row("", "lwr_6_link", ""),
+        row("lwr_3_link", "lwr_3_link", "0.2", "True", "False"),
+    ]
+    s = contact_summary(rows, tmp_path)
+    assert s["lwr_6_link"]["pushes"] == 3
+    assert s["lwr_6_link"]["isolation_rate"] == pytest.approx(2 / 3)
+    assert s["lwr_6_link"]["point_error_m_median"] == pytest.approx(0.02)
+    assert s["lwr_3_link"]["ambiguous_fraction"] == 1.0
+    assert s["lwr_3_link"]["truth_in_candidates_rate"] == 0.0
+    assert (tmp_path / "contact_by_link.json").is_file()
+
+
+@pytest.mark.slow
+def test_a_simulated_push_on_the_wrist_is_found(plant):
+    """In a 0.6 s run of the campaign's scenario, a 25 N push on link 6's sphere, 35° off its
+    normal, is one event on link 6, within 3 cm and 10 % of the truth, and metrics.json's
+    summary says so."""
+    from pathlib import Path
+
+    from drake_prioctl.run import simulate
+
+    s = load_scenario(str(Path(__file__).resolve().parent.parent / "sweeps/contact_case3.yaml"))
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, PAPER_Q)
+    R = plant.GetBodyByName("lwr_6_link").EvalPoseInWorld(ctx).rotation().matrix()
+    s.pushes[0].body = "lwr_6_link"
+    # Not at the sphere's poles on joint 6's axis (link 6's y), where the moment about it is
+    # zero for any force and the push isolates to link 5.
+    s.pushes[0].point = [0.06, 0.0, 0.0]
+    s.pushes[0].force = (25.0 * R @ [-np.cos(0.6), 0.0, np.sin(0.6)]).tolist()  # inward: -x
+    metrics, _ = simulate(s, figures=False, replay=False)
+    (event,) = metrics["contact_estimation"]["events"]
+    assert event["link"] == event["true_link"] == "lwr_6_link"
+    assert event["point_error_m"] < 0.03 and event["force_error_rel"] < 0.1
+    assert metrics["contact_estimation"]["by_link"]["lwr_6_link"]["isolation_rate"] == 1.0
