@@ -361,9 +361,9 @@ def levels_benchmark(max_levels: int, samples: int = 400) -> dict:
 
 def contact_estimator_cost(samples: int = 20, seed: int = 0) -> dict:
     """The ContactEstimator's update on the LWR at q_d for exact residuals of surface pushes on
-    links 3–7 (its default settings): the median update per link [µs] and, over all, the
-    median, p99 and the cost per 1 ms tick at its default period (the update / the ticks
-    between updates)."""
+    links 3–7 (its default settings), in CPU time: the median update per link [µs] and, over
+    all, the median, p99 and the cost per 1 ms tick at its default period (the update / the
+    ticks between updates)."""
     from pydrake.multibody.tree import JacobianWrtVariable
 
     from drake_prioctl.controller.contact import ContactEstimator
@@ -391,9 +391,10 @@ def contact_estimator_cost(samples: int = 20, seed: int = 0) -> dict:
                 ctx, JacobianWrtVariable.kV, body.body_frame(), surface.points_B[i], world, world
             )
             r = Jv.T @ f
-            t0 = time.perf_counter()
+            # CPU time: on a shared machine the wall clock holds the other jobs' time too.
+            t0 = time.process_time()
             estimator.estimate(r, q)
-            times.append(time.perf_counter() - t0)
+            times.append(time.process_time() - t0)
         per_link[estimator.links[k - 1]] = round(float(np.median(times)) * 1e6)
         every += times
     ticks = round(config.period / 1e-3)
@@ -408,7 +409,8 @@ def contact_estimator_cost(samples: int = 20, seed: int = 0) -> dict:
 
 def format_contact(c: dict) -> str:
     return (
-        f"contact estimator (links 3-7, off by default): update median {c['update_us_median']} us, "
+        f"contact estimator (links 3-7, off by default): update median {c['update_us_median']} us "
+        "CPU, "
         f"p99 {c['update_us_p99']} us, every {c['period_s'] * 1e3:g} ms: {c['per_tick_us']} us "
         f"per 1 ms tick; by link {c['update_us_by_link']}"
     )

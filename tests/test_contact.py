@@ -352,3 +352,14 @@ def test_a_simulated_push_on_the_wrist_is_found(plant):
     assert event["link"] == event["true_link"] == "lwr_6_link"
     assert event["point_error_m"] < 0.03 and event["force_error_rel"] < 0.1
     assert metrics["contact_estimation"]["by_link"]["lwr_6_link"]["isolation_rate"] == 1.0
+
+
+def test_bench_reports_the_estimator_cost():
+    """`bench` has the estimator's CPU time per update by link and per 1 ms tick."""
+    from drake_prioctl.bench import contact_estimator_cost, format_contact
+
+    c = contact_estimator_cost(samples=2)
+    assert set(c["update_us_by_link"]) == {f"lwr_{k}_link" for k in range(3, 8)}
+    assert 0 < c["update_us_median"] <= c["update_us_p99"]
+    assert c["per_tick_us"] == pytest.approx(c["update_us_median"] / 10, rel=0.01)
+    assert "per 1 ms tick" in format_contact(c)
