@@ -5,27 +5,20 @@ import dataclasses
 import hashlib
 import json
 import os
-import re
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from drake_prioctl import __version__
 from drake_prioctl.analysis.comparison import DISPLAY_UNITS
+from drake_prioctl.analysis.graphviz import DIAGRAM_DIR, write_diagram
 from drake_prioctl.analysis.summary import summary
 from drake_prioctl.errors import (
     ConfigError,
     PrioctlError,
     SimulationDiverged,
     caused_by_interrupt,
-)
-
-_CHECKOUT = Path(__file__).resolve().parent.parent
-#: The checkout's diagrams/ (committed); from an installed wheel, ./diagrams.
-DIAGRAM_DIR = (
-    _CHECKOUT / "diagrams" if (_CHECKOUT / "pyproject.toml").is_file() else Path("diagrams")
 )
 
 
@@ -269,51 +262,6 @@ def cmd_list(args) -> int:
     return 0
 
 
-def stable_graphviz(dot: str) -> str:
-    """`dot` with Drake's system ids renumbered by first appearance.
-
-    GetGraphvizString names nodes and clusters after system ids, which depend on how many systems
-    the process created before, and lists edges in an order that varies between processes;
-    renumbering and sorting the edges make the file a function of the diagram alone.
-    """
-    ids: dict[str, str] = {}
-
-    def renumber(match: re.Match) -> str:
-        key = match.group(2)
-        ids.setdefault(key, str(len(ids)))
-        return match.group(1) + ids[key]
-
-    lines = re.sub(r"(digraph _|clusters|cluster|\bs)(\d+)", renumber, dot).split("\n")
-    # Edges come in an order that varies between processes: sort each run of edge lines.
-    out: list[str] = []
-    run: list[str] = []
-    for line in lines + [""]:
-        if " -> " in line:
-            run.append(line)
-            continue
-        out += sorted(run)
-        run = []
-        out.append(line)
-    return "\n".join(out[:-1])
-
-
-def write_diagram(name: str, out_dir: Path = DIAGRAM_DIR) -> list[Path]:
-    """Write <out_dir>/<name>.dot, and .svg when graphviz's `dot` is installed."""
-    from drake_prioctl.builder import build_scenario
-    from drake_prioctl.scenarios import load_scenario
-
-    built = build_scenario(load_scenario(name))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    dot = out_dir / f"{built.scenario.name}.dot"
-    dot.write_text(stable_graphviz(built.diagram.GetGraphvizString(max_depth=2)))
-    written = [dot]
-    if shutil.which("dot"):
-        svg = dot.with_suffix(".svg")
-        subprocess.run(["dot", "-Tsvg", str(dot), "-o", str(svg)], check=True)
-        written.append(svg)
-    return written
-
-
 def cmd_diagram(args) -> int:
     from drake_prioctl.scenarios import scenario_names
 
@@ -329,7 +277,14 @@ def cmd_diagram(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from drake_prioctl.bench import bench_case, format_case, levels_benchmark, write_json
+    from drake_prioctl.bench import (
+        bench_case,
+        contact_estimator_cost,
+        format_case,
+        format_contact,
+        levels_benchmark,
+        write_json,
+    )
     from drake_prioctl.scenarios import scenario_names
 
     out: dict = {"machine": _machine()}
@@ -350,6 +305,8 @@ def cmd_bench(args) -> int:
             print(format_case(b), flush=True)
             out["cases"].append(dataclasses.asdict(b))
         print("targets: cpu_ratio_vs_idc <= 2.5 (case3), <= 1.5 (case1); p99 <= 2 x median")
+        out["contact_estimator"] = contact_estimator_cost()
+        print(format_contact(out["contact_estimator"]))
     if args.json:
         write_json(args.json, out)
     return 0

@@ -168,3 +168,27 @@ def check_axis_conflicts(level, field: str) -> None:
                     f"{field}.tasks[{other}] (axis {axis!r})",
                 )
             seen.setdefault(key, (task.kind, j))
+
+
+def check_contact_estimation(s) -> None:
+    """The contact estimator's settings: its period a multiple of the tick, sizes positive."""
+    c = s.contact_estimation
+    steps = c.period / s.time_step
+    if not (np.isfinite(c.period) and c.period > 0 and abs(steps - round(steps)) < 1e-6):
+        raise ConfigError(
+            "contact_estimation.period",
+            c.period,
+            f"a positive multiple of time_step = {s.time_step}",
+        )
+    for key in ("threshold", "isolation_threshold", "spacing", "max_force"):
+        value = getattr(c, key)
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"contact_estimation.{key}", value, "a positive number")
+    for key in ("friction", "fit_tolerance", "ambiguity_tolerance"):
+        value = getattr(c, key)
+        if not (np.isfinite(value) and value >= 0):
+            raise ConfigError(f"contact_estimation.{key}", value, "a number >= 0")
+    if not (np.isfinite(c.release) and 0 < c.release <= 1):
+        raise ConfigError("contact_estimation.release", c.release, "a number in (0, 1]")
+    if not c.spacing <= 0.1:
+        raise ConfigError("contact_estimation.spacing", c.spacing, "at most 0.1 m")

@@ -19,6 +19,7 @@ from drake_prioctl.models import ROBOTS, TOOL_TIP_FRAME, ToolConfig, get_robot
 from drake_prioctl.robots.description import beside
 from drake_prioctl.scenario_checks import (
     check_axis_conflicts,
+    check_contact_estimation,
     check_magnitudes,
     check_safety,
     check_sensing,
@@ -253,6 +254,36 @@ class SafetyConfig:
 
 
 @dataclasses.dataclass
+class ContactEstimationConfig:
+    """Where the arm was pushed, from the observer's residual (controller/contact.py).
+
+    Args:
+        enabled: add the ContactEstimator (off by default: nothing else changes).
+        period: its update period [s], a multiple of time_step.
+        threshold: ‖r‖∞ that starts a contact [N m]; above the residual's noise.
+        release: the contact ends below release × threshold (hysteresis), in (0, 1].
+        isolation_threshold: |r_j| above which joint j counts for isolation [N m].
+        spacing: candidate points about this far apart on the links' collision shapes [m].
+        friction: μ of the friction cone the fitted force stays in (a hand on a link's cover).
+        fit_tolerance: relative fit residual above which the links beyond are tried too.
+        ambiguity_tolerance: candidates within this relative residual of the best fit are
+            reported as fitting about as well.
+        max_force: the largest force a fit may give [N] (a push by hand).
+    """
+
+    enabled: bool = False
+    period: float = 0.01
+    threshold: float = 1.0
+    release: float = 0.5
+    isolation_threshold: float = 0.005
+    spacing: float = 0.01
+    friction: float = 1.0
+    fit_tolerance: float = 0.05
+    ambiguity_tolerance: float = 0.02
+    max_force: float = 200.0
+
+
+@dataclasses.dataclass
 class Scenario:
     """A whole experiment: robot, tasks in priority order, null space, observer, pushes.
 
@@ -276,6 +307,7 @@ class Scenario:
         robot_errors: how the simulated robot differs from the controller's nominal model
             (masses, payload, friction, rotor inertia); none by default.
         sensing: encoders, velocity estimate and command delay; ideal by default.
+        contact_estimation: the contact link, point and force from r; off by default.
     """
 
     name: str = ""
@@ -298,6 +330,9 @@ class Scenario:
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
     robot_errors: RobotErrorsConfig = dataclasses.field(default_factory=RobotErrorsConfig)
     sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
+    contact_estimation: ContactEstimationConfig = dataclasses.field(
+        default_factory=ContactEstimationConfig
+    )
 
 
 PAPER_Q = [0.0, math.pi / 6, 0.0, -math.pi / 2, 0.0, math.pi / 3, 0.0]
@@ -426,6 +461,7 @@ def resolved(scenario: Scenario) -> Scenario:
     check_safety(s, n)
     validate_robot_errors(s.robot_errors, robot.links, n)
     check_sensing(s)
+    check_contact_estimation(s)
     return s
 
 
