@@ -98,7 +98,8 @@ def test_panda_case3_observer_holds_level_1_and_the_null_space_yields(tmp_path):
     back after it, as on the LWR."""
     scenario = load_scenario("panda_case3")
     on, _ = simulate(scenario, compensate=True, figures=False, replay=False)
-    off, _ = simulate(scenario, compensate=False, figures=False, replay=False)
+    # Without the observer level 1 leaves its 10 mm bound in push B (4.5-6 s): run through it.
+    off, _ = simulate(scenario, compensate=False, duration=6.5, figures=False, replay=False)
     level_1 = on["tasks"][0]["peak_error_during_pushes"]
     assert level_1 <= 0.5e-3
     assert off["tasks"][0]["peak_error_during_pushes"] >= 10 * level_1
