@@ -124,6 +124,10 @@ def cmd_run(args) -> int:
 
     scenario = _scenario_from_args(args)
     base = scenario_folder(scenario.name, args.robot, args.set)
+    if args.over_lcm:  # station and drive in one process over memq:// (drake_prioctl/lcm/)
+        from drake_prioctl.lcm.commands import run_over_lcm
+
+        return run_over_lcm(scenario, Path(args.out) if args.out else base / "over_lcm", args)
     if scenario.controller != "prioritized":  # a baseline has no observer to switch
         sub = scenario.controller
     else:
@@ -387,6 +391,9 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="simulate a scenario: metrics, log, figures, replay.html")
     scenario_args(run)
     run.add_argument("--no-observer", action="store_true", help="switch the compensation off")
+    run.add_argument(
+        "--over-lcm", action="store_true", help="station and controller over LCM (memq://)"
+    )
     run.set_defaults(func=cmd_run)
     compare = sub.add_parser(
         "compare",
@@ -427,6 +434,9 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--levels", type=int, help="instead: 1..N one-dimensional levels")
     bench.add_argument("--json", help="also write the numbers to this file")
     bench.set_defaults(func=cmd_bench)
+    from drake_prioctl.lcm.commands import add_lcm_commands
+
+    add_lcm_commands(sub, _scenario_from_args, scenario_folder)  # drive, station, lcm-hub
     args = parser.parse_args(argv)
     try:
         code = args.func(args)
