@@ -45,6 +45,12 @@ def add_lcm_commands(sub, load_scenario, folder_of) -> None:
     drive.add_argument(
         "--first-status-timeout", type=float, default=10.0, help="wait for a status [s] (10)"
     )
+    drive.add_argument(
+        "--max-start-offset",
+        type=float,
+        default=0.05,
+        help="start only this close to q_initial [rad] (0.05)",
+    )
     drive.set_defaults(func=cmd_drive)
     station = sub.add_parser(
         "station", help="the simulated robot behind the LCM iiwa protocol (drake-iiwa-driver)"
@@ -104,6 +110,7 @@ def cmd_drive(args) -> int:
         channels=channels,
         max_status_age=args.max_status_age_ms * 1e-3,
         max_step=args.max_step,
+        max_start_offset=args.max_start_offset,
     )
     print(f"drive {scenario.name}: waiting for {channels.status} on {args.lcm_url}", flush=True)
     wall0 = time.perf_counter()
@@ -111,6 +118,9 @@ def cmd_drive(args) -> int:
         run_drive(drive, args.first_status_timeout, args.lcm_url)
     except NoStatus as e:
         print(f"drake-prioctl: error: {e}", file=sys.stderr)
+        return 1
+    if drive.tripped and drive.tripped["during"] != "running":  # nothing ran: no report
+        print(f"drake-prioctl: {drive.trip_line()}", file=sys.stderr)
         return 1
     metrics, log = drive_metrics(drive, time.perf_counter() - wall0)
     names = write_report(
@@ -161,7 +171,11 @@ def cmd_station(args) -> int:
 
     print(summary(metrics))
     modes = ", ".join(f"{m['mode']} at {m['t']:.3f} s" for m in metrics["station"]["driver_modes"])
-    print(f"  driver: {modes or 'commanded throughout'}; {loop.overruns} late ticks")
+    st = metrics["station"]
+    print(
+        f"  driver: {modes or 'commanded throughout'}; {st['late_ticks']} ticks started late; "
+        f"tick {st.get('tick_us_median', 0):.0f} us median, {st.get('tick_us_max', 0):.0f} max"
+    )
     print(f"wrote {out}/: {', '.join(names)}")
     return 0
 
@@ -172,29 +186,43 @@ class NoCommand(PrioctlError):
 
 def run_station(loop, *, lockstep: bool, start_timeout: float, lockstep_timeout: float = 1.0):
     """Tick `loop` to its end: every 1 ms of wall time, or in lockstep once started (each step
-    waits up to `lockstep_timeout` for the command answering the last status)."""
-    from drake_prioctl.lcm.protocol import PERIOD
+    waits up to `lockstep_timeout` for the command answering the last status). The garbage
+    collector's set-up objects are frozen first: a full collection of them took longer than
+    a drive's watchdog waits."""
+    import numpy as np
 
-    t0 = time.monotonic()
+    from drake_prioctl.lcm.protocol import PERIOD
+    from drake_prioctl.lcm.timing import GcWatch
+
+    loop.gc = GcWatch()
+    loop.tick_s = np.zeros(loop.steps + 1)
+    loop.gc.start()
+    begun = t0 = time.monotonic()
     k = 0
-    while not loop.done:
-        if lockstep and loop.started:
-            loop.wait_for_command(lockstep_timeout)
-        else:
-            late = time.monotonic() - (t0 + k * PERIOD)
-            if late < 0:
-                time.sleep(-late)
-            elif late > PERIOD:
-                loop.overruns += 1
-                if late > 10 * PERIOD:  # a stall: start the schedule again from now
-                    t0, k = time.monotonic(), 0
-        loop.tick(int(time.time() * 1e6))
-        k += 1
-        if not loop.started and time.monotonic() - t0 > start_timeout and loop.k == 0:
-            raise NoCommand(
-                f"no command on {loop.channels.command} within {start_timeout:g} s of the first "
-                "status: is the drive running on the same URL?"
-            )
+    try:
+        while not loop.done:
+            if lockstep and loop.started:
+                loop.wait_for_command(lockstep_timeout)
+            else:
+                late = time.monotonic() - (t0 + k * PERIOD)
+                if late < 0:
+                    time.sleep(-late)
+                elif late > PERIOD:
+                    loop.overruns += 1
+                    if late > 10 * PERIOD:  # a stall: start the schedule again from now
+                        t0, k = time.monotonic(), 0
+            start = time.perf_counter()
+            loop.tick(int(time.time() * 1e6))
+            if loop.started:
+                loop.tick_s[min(loop.k, loop.steps)] = time.perf_counter() - start
+            k += 1
+            if not loop.started and time.monotonic() - begun > start_timeout:
+                raise NoCommand(
+                    f"no command on {loop.channels.command} within {start_timeout:g} s of the "
+                    "first status: is the drive running on the same URL?"
+                )
+    finally:
+        loop.gc.stop()
 
 
 def cmd_hub(args) -> int:

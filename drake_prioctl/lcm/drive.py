@@ -9,7 +9,9 @@ the controller's updates and the command of the tick see that status, as they se
 new state in the simulated diagram.
 
 The watchdog: a status older than `max_status_age`, a non-finite q or v, or a step of q larger
-than `max_step` between statuses stop the drive at once: it sends nothing more. The robot then
+than `max_step` between statuses stop the drive at once: it sends nothing more. Nor does it start
+when the robot stands farther than `max_start_offset` from the scenario's q_initial, from which
+the tasks' targets come. The robot then
 re-applies the last command until it is 50 ms old and holds where it is with its joint PD
 (drake-iiwa-driver; the station does the same).
 """
@@ -200,6 +202,7 @@ class DriveLoop:
         channels: Channels | None = None,
         max_status_age: float = 0.010,
         max_step: float = 0.02,
+        max_start_offset: float = 0.05,
     ):
         if not (np.isfinite(max_status_age) and max_status_age > 0):
             raise ConfigError("--max-status-age-ms", max_status_age * 1e3, "a positive age")
@@ -210,6 +213,7 @@ class DriveLoop:
         self.channels = channels or Channels()
         self.max_status_age = float(max_status_age)
         self.max_step = float(max_step)
+        self.max_start_offset = float(max_start_offset)
         self.diagram = DriveDiagram(scenario=self.scenario, lcm=lcm, channels=self.channels)
         self.controller = self.diagram.controller
         self.simulator = Simulator(self.diagram)
@@ -291,7 +295,9 @@ class DriveLoop:
     # --- ticks ------------------------------------------------------------------------------
 
     def tick(self) -> None:
-        """Act on the new status `poll` reported."""
+        """Act on the new status `poll` reported (nothing, once the run has ended)."""
+        if self.state in ("done", "tripped"):
+            return
         self._latch()
         stamp, q, v = (port.Eval(ctx) for port, ctx in self._incoming)
         utime = int(round(stamp[0] * 1e6))
@@ -312,6 +318,12 @@ class DriveLoop:
             # Strictly after the guard: the driver counts it from its first publish, which is
             # no later than the first status seen here.
             if (utime - self.first_utime) * 1e-6 <= START_GUARD:
+                return
+            # The tasks' targets and the null space's q_d come from q_initial: started
+            # elsewhere, the first command would pull the arm there at once.
+            off = float(np.max(np.abs(q - np.asarray(self.scenario.q_initial))))
+            if off > self.max_start_offset:
+                self._trip("start_pose", off, "rad")
                 return
             self.gc.start()
             self.rss = (rss_mb(), 0.0)
@@ -375,11 +387,15 @@ class DriveLoop:
             "non_finite": "a non-finite position or velocity in the status",
             "position_jump": f"a joint moved {w['value']:.4f} rad between two statuses (more than "
             f"{self.max_step:g} rad)",
+            "start_pose": f"the robot is {w['value']:.3f} rad from the scenario's q_initial (more "
+            f"than {self.max_start_offset:g} rad): move it there or set q_initial",
         }[w["reason"]]
-        when = f"at t = {w['t']:.3f} s" if w["t"] is not None else f"during the {w['during']}"
+        if w["during"] != "running":
+            return f"watchdog before the first command: {what}; nothing was sent"
         return (
-            f"watchdog {when}: {what}; the drive sent nothing more — the robot re-applies the "
-            "last command until it is 50 ms old, then holds where it is with its joint PD"
+            f"watchdog at t = {w['t']:.3f} s: {what}; the drive sent nothing more — the robot "
+            "re-applies the last command until it is 50 ms old, then holds where it is with its "
+            "joint PD"
         )
 
     def result(self) -> tuple[dict[str, np.ndarray], dict]:

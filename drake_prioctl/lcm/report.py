@@ -79,13 +79,23 @@ def station_metrics(loop, wall_s: float) -> tuple[dict, dict]:
 
 
 def station_figures(loop) -> dict:
-    return {
+    """The `station` section: what it sent and received, the driver's modes, and in real time
+    how often a tick started late (more than a period) and what a tick cost."""
+    out = {
         "statuses_sent": loop.statuses,
         "commands_received": loop.commands,
         "steps": loop.k,
         "driver_modes": loop.mode_changes,
-        "overruns": getattr(loop, "overruns", 0),
+        "late_ticks": loop.overruns,
     }
+    tick_s = getattr(loop, "tick_s", None)
+    if tick_s is not None and tick_s.size:
+        out["tick_us_median"] = float(np.median(tick_s) * 1e6)
+        out["tick_us_p99"] = float(np.percentile(tick_s, 99) * 1e6)
+        out["tick_us_max"] = float(tick_s.max() * 1e6)
+        out["gc_collections"] = list(loop.gc.count)
+        out["gc_pause_us_max"] = loop.gc.pause_max * 1e6
+    return out
 
 
 def drive_metrics(drive, wall_s: float) -> tuple[dict, dict]:
