@@ -86,12 +86,13 @@ def test_lcm_urls_are_explicit_and_local():
     assert check_lcm_url("tcpq://127.0.0.1:7700") == "tcpq://127.0.0.1:7700"
 
 
-def test_a_missing_hub_is_one_line_before_anything_starts(capsys):
+def test_a_missing_hub_is_one_line_before_anything_starts(tmp_path, capsys):
     """With no hub at the tcpq port, `drive` and `station` stop with one line that names the
     URL and the command that starts the hub (LCM itself would fall back silently)."""
     url = f"tcpq://127.0.0.1:{free_port()}"
     for command in ("drive", "station"):
-        assert main([command, "case3", "--robot", "iiwa14", "--lcm-url", url]) == 2
+        argv = [command, "case3", "--robot", "iiwa14", "--lcm-url", url, "--out", str(tmp_path)]
+        assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1
         assert f"--lcm-url: got '{url}'" in err[0] and "lcm-hub --port" in err[0]

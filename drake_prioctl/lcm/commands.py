@@ -90,10 +90,10 @@ def _prepare(args):
         if not 0 < args.duration <= 600:
             raise ConfigError("--duration", args.duration, "a time in (0, 600] s")
         scenario.duration = float(args.duration)
+    lcm = open_lcm(args.lcm_url)
     base = args.folder_of(scenario.name, args.robot, args.set)
     out = prepare_output(Path(args.out) if args.out else base / args.default_sub)
     channels = Channels(args.status_channel, args.command_channel, args.ft_channel)
-    lcm = open_lcm(args.lcm_url)
     if scenario.robot == "lwr4plus":
         print(LWR_NOTE, flush=True)
     return scenario, out, lcm, channels
@@ -270,7 +270,9 @@ def over_lcm(scenario, lcm, *, velocity_cutoff_hz: float = 40.0, until=None):
 
     station = StationLoop(scenario, lcm, velocity_cutoff_hz=velocity_cutoff_hz)
     drive = DriveLoop(scenario, lcm, max_status_age=1.0)
-    utime = int(time.time() * 1e6)
+    # A clock of its own, one period a tick and far from the wall clock's: in lockstep the
+    # status age is the gap between statuses, not wall time minus a time stamp.
+    utime = 10**12
     wall0 = time.perf_counter()
     while not station.done and drive.state not in ("done", "tripped"):
         station.tick(utime)

@@ -165,8 +165,8 @@ class DriveDiagram(Diagram):
         self.status_latch = latch
 
 
-#: Ticks between two audits of eqs 13–14 (an audit costs tens of µs; the tick has no room for
-#: one every tick, and the hierarchy does not change its structure between them).
+#: Ticks between two audits of eqs 13–14: an audit costs tens of µs, more than a tick can spare,
+#: so it is sampled (run.py samples every 10th tick of a simulation, which has no deadline).
 AUDIT_EVERY = 250
 
 #: The ports logged each tick under these names (those the controller has).
@@ -411,6 +411,7 @@ class DriveLoop:
             self.log.nbytes / 1e6,
             self.gc,
         )
+        figures["log_mb_written"] = self.log.nbytes * self.log.count / self.log.rows / 1e6
         figures["status_age_from"] = "time stamps" if self._clock_shared else "arrival gaps"
         figures["statuses_received"] = self.statuses
         figures["statuses_skipped"] = self.skipped
