@@ -279,6 +279,8 @@ def over_lcm(scenario, lcm, *, velocity_cutoff_hz: float = 40.0, until=None):
         if drive.poll(0.0):
             drive.tick()
         utime += 1000
+        if not station.started and station.statuses > 10_000:  # 10 s of statuses, no command
+            raise NoCommand(f"the drive sent no command in 10 s of statuses ({drive.state})")
         if until is not None and until(station, drive):
             break
     return station, drive, time.perf_counter() - wall0

@@ -88,7 +88,40 @@ def open_lcm(url: str, field: str = "--lcm-url"):
             f"a running hub: none answers at {HOST}:{port} "
             f"(start `drake-prioctl lcm-hub --port {port}` first)",
         )
-    return DrakeLcm(url)
+    lcm = DrakeLcm(url)
+    if port is not None:
+        no_delay_to_hub(port)
+    return lcm
+
+
+def no_delay_to_hub(port: int) -> int:
+    """Set TCP_NODELAY on this process's connections to the hub at 127.0.0.1:`port`; how many.
+
+    LCM's tcpq client writes each publish in five small pieces and leaves Nagle's algorithm
+    on, so every piece after the first waits for the hub's ACK — which the kernel delays unless
+    the hub, a process that may not be scheduled, has just re-armed TCP_QUICKACK. On a busy
+    machine a status took 10 ms to cross. The client's socket is not reachable through DrakeLcm,
+    so it is found among the process's file descriptors by its peer address.
+    """
+    import os
+    import socket
+
+    found = 0
+    for name in os.listdir("/proc/self/fd"):
+        fd = int(name)
+        try:
+            sock = socket.socket(fileno=os.dup(fd))
+        except OSError:
+            continue
+        try:
+            if sock.type == socket.SOCK_STREAM and sock.getpeername() == (HOST, port):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                found += 1
+        except OSError:
+            pass
+        finally:
+            sock.close()  # the duplicate only; LCM's descriptor stays open
+    return found
 
 
 def drain(lcm) -> int:
