@@ -287,10 +287,12 @@ def over_lcm(scenario, lcm, *, velocity_cutoff_hz: float = 40.0, until=None):
 
 
 def realtime_line(r: dict) -> str:
+    """The `realtime` section in one line of the summary."""
     return (
         f"  realtime: {r['ticks']} ticks, {r['overruns']} over {r['period_ms']:g} ms; tick "
-        f"{r['tick_us_median']:.0f} us median, {r['tick_us_p99']:.0f} p99, {r['tick_us_max']:.0f} "
-        f"max; status age up to {r['status_age_ms_max']:.1f} ms; status to command "
+        f"{r['tick_us_median']:.0f} us median, {r['tick_us_p99']:.0f} p99, "
+        f"{r['tick_us_max']:.0f} max (own CPU {r.get('cpu_us_per_tick', 0):.0f} us a tick); "
+        f"status age up to {r['status_age_ms_max']:.1f} ms; status to command "
         f"{r['status_to_command_us_median']:.0f} us median; memory {r['rss_mb_start']:.0f} → "
         f"{r['rss_mb_end']:.0f} MB (log {r['log_mb']:.0f} MB); gc {sum(r['gc_collections'])} "
         f"runs, longest {r['gc_pause_us_max']:.0f} us"

@@ -260,6 +260,7 @@ class DriveLoop:
         self._previous = 0.0
         self._q_last: np.ndarray | None = None
         self._clock_shared = False
+        self._cpu = 0.0
         self.gc = GcWatch()
         self.rss = (0.0, 0.0)
 
@@ -327,6 +328,7 @@ class DriveLoop:
                 return
             self.gc.start()
             self.rss = (rss_mb(), 0.0)
+            self._cpu = time.process_time()
             self.simulator.Initialize()  # publishes the first command
             self.state = "running"
             self._record(utime, time.perf_counter())
@@ -375,6 +377,7 @@ class DriveLoop:
     def _finish(self, state: str) -> None:
         if self.state == "running":
             self.rss = (self.rss[0], rss_mb())
+            self._cpu = time.process_time() - self._cpu
             self.gc.stop()
         self.state = state
 
@@ -413,6 +416,10 @@ class DriveLoop:
         )
         figures["log_mb_written"] = self.log.nbytes * self.log.count / self.log.rows / 1e6
         figures["status_age_from"] = "time stamps" if self._clock_shared else "arrival gaps"
+        # The process's own CPU per tick: against tick_us it tells the loop's cost from the
+        # machine's load (a tick waits while other processes run).
+        ticks = max(self.j, 1)
+        figures["cpu_us_per_tick"] = self._cpu / ticks * 1e6 if self.state != "running" else 0.0
         figures["statuses_received"] = self.statuses
         figures["statuses_skipped"] = self.skipped
         return log, figures
