@@ -199,6 +199,10 @@ def run_station(loop, *, lockstep: bool, start_timeout: float, lockstep_timeout:
     loop.gc.start()
     begun = t0 = time.monotonic()
     k = 0
+    # The status time is the robot's cycle clock, as FRI's is: one period a tick from the wall
+    # time of the first. A station slower than real time would otherwise stamp two statuses of
+    # consecutive cycles several periods apart, and a drive counting cycles would run ahead.
+    utime = int(time.time() * 1e6)
     try:
         while not loop.done:
             if lockstep and loop.started:
@@ -212,7 +216,8 @@ def run_station(loop, *, lockstep: bool, start_timeout: float, lockstep_timeout:
                     if late > 10 * PERIOD:  # a stall: start the schedule again from now
                         t0, k = time.monotonic(), 0
             start = time.perf_counter()
-            loop.tick(int(time.time() * 1e6))
+            loop.tick(utime)
+            utime += 1000
             if loop.started:
                 loop.tick_s[min(loop.k, loop.steps)] = time.perf_counter() - start
             k += 1

@@ -94,6 +94,8 @@ class DriveDiagram(Diagram):
                 lcmt_iiwa_command,
                 lcm,
                 publish_period=PERIOD,
+                # Not at initialization: the first command goes out when the guard is over.
+                publish_offset=PERIOD,
                 use_cpp_serializer=True,
             ),
         )
@@ -252,6 +254,9 @@ class DriveLoop:
         self.statuses = 0  # received
         self.skipped = 0  # statuses that came while the drive was busy, replaced by newer ones
         self.first_utime: int | None = None
+        self.start_utime = 0  # the status the first command answered
+        self.periods_skipped = 0  # FRI cycles whose status the drive never used
+        self.cycle = 0  # the robot's cycles since the first command, by the status time
         self.state = "waiting"  # → "guard" → "running" → "done" | "tripped"
         self.tripped: dict | None = None
         self.j = 0
@@ -259,7 +264,6 @@ class DriveLoop:
         self._received = 0.0  # perf_counter of the newest status's arrival
         self._previous = 0.0
         self._q_last: np.ndarray | None = None
-        self._clock_shared = False
         self._cpu = 0.0
         self.gc = GcWatch()
         self.rss = (0.0, 0.0)
@@ -313,6 +317,13 @@ class DriveLoop:
         self._q_last = np.copy(q)
         if self.state == "waiting":
             self.first_utime = utime
+            # The controller starts from this status while the guard runs out, and computes a
+            # tick it does not keep: its initialization and its first tick (0.2 and 0.15 s here:
+            # first calls, caches) would otherwise make the first commands that late.
+            self.simulator.Initialize()
+            self.diagram.EvalUniquePeriodicDiscreteUpdate(self._root)
+            self.diagram.GetOutputPort("torque_sent").Eval(self._root)
+            self.gc.start()  # the set-up is over: one collection (0.1 s), then set-up frozen
             self.state = "guard"
             return
         if self.state == "guard":
@@ -326,32 +337,41 @@ class DriveLoop:
             if off > self.max_start_offset:
                 self._trip("start_pose", off, "rad")
                 return
-            self.gc.start()
             self.rss = (rss_mb(), 0.0)
             self._cpu = time.process_time()
-            self.simulator.Initialize()  # publishes the first command
             self.state = "running"
+            self.start_utime = utime
+            self.j = 1
+            self.simulator.AdvanceTo(PERIOD)  # the first command, answering this status
             self._record(utime, time.perf_counter())
             return
+        # One controller tick per status, each one period of the controller's clock. A drive
+        # slower than the robot answers only the newest status: the cycles between go
+        # unanswered (`periods_skipped`) and its ticks are then farther apart than the period
+        # its controller assumes. (Running the missed periods' updates to catch up made each
+        # tick longer than the last: measured, five ticks in 11 s.) The run ends by the robot's
+        # clock, the status time, so that the drive ends with the station.
+        cycle = int(round((utime - self.start_utime) * 1e-6 / PERIOD))
+        if cycle <= self.cycle:  # not newer than the status of the last tick
+            return
+        self.periods_skipped += cycle - self.cycle - 1
+        self.cycle = cycle
         self.j += 1
         self.simulator.AdvanceTo(self.j * PERIOD)  # publishes the command of this status
         self._record(utime, time.perf_counter())
-        if self.j >= self.ticks - 1:
+        if self.cycle >= self.ticks - 1:
             self._finish("done")
 
     def _record(self, utime: int, published: float) -> None:
         log = self.log
         for name, port in self._ports.items():
             log.put(name, port.Eval(self._root))
-        log.put("t", (self.j - 1) * PERIOD)  # the station time of the status it answers
+        log.put("t", (self.cycle - 1) * PERIOD)  # the station time of the status it answers
         log.put("utime", utime)
         log.put("to_command_s", published - self._received)
-        # The status's age when it is used: from its own time stamp when that is this
-        # machine's clock (a station here); else the gap since the status before it.
-        age = time.time() - utime * 1e-6
-        self._clock_shared = 0.0 <= age < 1.0
-        if not self._clock_shared:
-            age = self._received - self._previous if self.j > 0 else 0.0
+        # How old the status before this one had got when this one came: the robot's clock
+        # need not be this machine's, so the age is measured between arrivals, here.
+        age = self._received - self._previous if self.j > 0 else 0.0
         log.put("age_s", age)
         log.put("tick_s", time.perf_counter() - self._received)
         log.next()
@@ -364,7 +384,7 @@ class DriveLoop:
         return None if self._events is None else list(self._events.Eval(self._root))
 
     def _trip(self, reason: str, value: float, unit: str) -> None:
-        t = (self.j - 1) * PERIOD if self.state == "running" else None
+        t = (self.cycle - 1) * PERIOD if self.state == "running" else None
         self.tripped = {
             "reason": reason,
             "value": value,
@@ -378,6 +398,7 @@ class DriveLoop:
         if self.state == "running":
             self.rss = (self.rss[0], rss_mb())
             self._cpu = time.process_time() - self._cpu
+        if self.state in ("guard", "running"):
             self.gc.stop()
         self.state = state
 
@@ -415,11 +436,11 @@ class DriveLoop:
             self.gc,
         )
         figures["log_mb_written"] = self.log.nbytes * self.log.count / self.log.rows / 1e6
-        figures["status_age_from"] = "time stamps" if self._clock_shared else "arrival gaps"
         # The process's own CPU per tick: against tick_us it tells the loop's cost from the
         # machine's load (a tick waits while other processes run).
-        ticks = max(self.j, 1)
+        ticks = max(self.log.count - 1, 1)
         figures["cpu_us_per_tick"] = self._cpu / ticks * 1e6 if self.state != "running" else 0.0
         figures["statuses_received"] = self.statuses
         figures["statuses_skipped"] = self.skipped
+        figures["periods_skipped"] = self.periods_skipped
         return log, figures
