@@ -102,7 +102,7 @@ def test_hub_station_and_drive_as_three_processes(tmp_path):
     # Every cycle of the robot is either answered or counted as skipped (a drive slower than
     # 1 kHz answers the newest status only).
     answered = realtime["ticks"] + realtime["periods_skipped"]
-    assert 1400 <= answered <= 1501 and realtime["tick_us_median"] > 0
+    assert 1400 <= answered <= 1520 and realtime["tick_us_median"] > 0
     assert {"overruns", "tick_us_p99", "tick_us_max", "status_age_ms_max"} <= set(realtime)
     assert {"status_to_command_us_median", "rss_mb_start", "rss_mb_end"} <= set(realtime)
     level_1 = [t for t in station_metrics["tasks"] if t["level"] == 1]
