@@ -198,3 +198,15 @@ def test_docs_links_resolve():
             if not target.startswith("http"):
                 assert (page.parent / target).exists(), f"{page.name}: {target}"
         assert f"(docs/{page.name})" in readme, f"the README does not link docs/{page.name}"
+
+
+def test_every_package_folder_is_in_the_wheel():
+    """Each folder of drake_prioctl with an __init__.py is listed in pyproject.toml's packages,
+    so the wheel carries it (setuptools takes only the listed ones)."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    folders = {_module_name(p.parent) for p in PACKAGE.rglob("__init__.py")}
+    assert folders - listed == set()
