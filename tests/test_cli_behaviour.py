@@ -87,10 +87,16 @@ def test_ctrl_c_ends_the_run_after_the_step_and_restores_the_handler(tmp_path):
             sent.append(t)
             os.kill(os.getpid(), signal.SIGINT)
 
-    before = signal.getsignal(signal.SIGINT)
-    with pytest.raises(KeyboardInterrupt):
-        simulate(load_scenario("case3"), out_dir=tmp_path, duration=2.0, progress=progress)
-    assert signal.getsignal(signal.SIGINT) is before
+    # Python's own handler, whatever this process inherited: a shell that starts a job in the
+    # background without job control hands it SIGINT ignored, and the run then ignores Ctrl-C.
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        before = signal.getsignal(signal.SIGINT)
+        with pytest.raises(KeyboardInterrupt):
+            simulate(load_scenario("case3"), out_dir=tmp_path, duration=2.0, progress=progress)
+        assert signal.getsignal(signal.SIGINT) is before
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["interrupted"] is True
     assert metrics["duration_s"] < 0.05  # ended within a step of the signal, not at 2 s
