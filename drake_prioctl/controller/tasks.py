@@ -90,6 +90,16 @@ def carried_off(velocity, acceleration, carried):
     return velocity - carried[0], acceleration - carried[1]
 
 
+def feedforward_pd(task, kin, xdot_bar, inputs):
+    """ẍ_c = ẍ_d + K_d (ẋ_d − ẋ̄) + K_p e (eqs 24, 25); K_p e − K_d ẋ̄ when the reference holds
+    still (the paper's regulation, bit for bit)."""
+    feedforward = task.velocity_feedforward(inputs)
+    if feedforward is None:
+        return task.kp * task.error(kin, inputs) - task.kd * xdot_bar
+    v_d, a_d = feedforward
+    return task.kp * task.error(kin, inputs) + task.kd * (v_d - xdot_bar) + a_d
+
+
 class Task:
     """The protocol of a task, as the controller uses it; subclass it to write your own.
 
@@ -258,11 +268,7 @@ class PositionTask(Task):
         self, kin: TaskKinematics, xdot_bar: np.ndarray, inputs: TaskInputs | None = None
     ) -> np.ndarray:
         """ẍ_c of eq 24 without the observer term, (k,)."""
-        feedforward = self.velocity_feedforward(inputs)
-        if feedforward is None:
-            return self.kp * self.error(kin, inputs) - self.kd * xdot_bar
-        v_d, a_d = feedforward
-        return self.kp * self.error(kin, inputs) + self.kd * (v_d - xdot_bar) + a_d
+        return feedforward_pd(self, kin, xdot_bar, inputs)
 
 
 def quaternion_error(R_WD: np.ndarray, R_WE: np.ndarray) -> tuple[float, np.ndarray]:
@@ -402,8 +408,4 @@ class OrientationTask(Task):
         self, kin: TaskKinematics, xdot_bar: np.ndarray, inputs: TaskInputs | None = None
     ) -> np.ndarray:
         """ẍ_co of eq 25 without the observer term, (3,)."""
-        feedforward = self.velocity_feedforward(inputs)
-        if feedforward is None:
-            return self.kp * self.error(kin, inputs) - self.kd * xdot_bar
-        w_d, dw_d = feedforward
-        return self.kp * self.error(kin, inputs) + self.kd * (w_d - xdot_bar) + dw_d
+        return feedforward_pd(self, kin, xdot_bar, inputs)
